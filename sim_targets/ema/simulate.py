@@ -1,0 +1,172 @@
+"""Run the EMA plant for one stroke and reduce it to the figures a test engineer reads.
+
+This is the stand-alone use of the plant: ideal load ``Nz * F_1g(x_a)``, fixed supply.
+The bench (hil) drives the same kernel through :class:`Plant` one tick at a time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import layout as L
+from .kernel import advance
+from .params import EmaParams, pack
+
+RPM = 60.0 / (2.0 * math.pi)
+DIRECTIONS = ("extend", "retract")
+FIDELITIES = ("switching", "averaged")
+
+
+class Plant:
+    """One EMA plant instance: state, inputs and the compiled kernel behind a small API.
+
+    ``advance(seconds)`` integrates in lockstep and returns the record rows it produced;
+    inputs (supply voltage, load, ACU command) are plain attributes set between calls.
+    """
+
+    def __init__(self, prm: EmaParams, fidelity: str = "switching", *, start: str = "retracted"):
+        if fidelity not in FIDELITIES:
+            raise ValueError(f"unknown fidelity {fidelity!r}; allowed: {', '.join(FIDELITIES)}")
+        self.params = prm
+        self.fidelity = fidelity
+        self.p, self.tab = pack(prm, fidelity)
+        self.h = float(self.p[L.P_H])
+        self.rec_every = max(1, round(prm["simulation", "record_interval"] / self.h))
+        self.x = np.zeros(L.N_STATE)
+        self.u = np.zeros(L.N_INPUT)
+        self.x[L.S_TEND] = -1.0
+        if start == "retracted":
+            self.x[L.S_ACU] = L.ACU_UP
+        elif start == "extended":
+            self.x[L.S_ACU] = L.ACU_DOWN
+            self.x[L.S_TH] = -self.stroke / self.p[L.P_KX]
+        else:
+            raise ValueError(f"start must be 'retracted' or 'extended', not {start!r}")
+
+    @property
+    def stroke(self) -> float:
+        """Full rod stroke [m]."""
+        return float(self.p[L.P_STROKE])
+
+    @property
+    def t(self) -> float:
+        return float(self.x[L.S_T])
+
+    @property
+    def position(self) -> float:
+        """Rod position x_a [m], 0 = retracted."""
+        return float(-self.p[L.P_KX] * self.x[L.S_TH])
+
+    def set_inputs(self, *, vdc: float | None = None, nz: float | None = None,
+                   f_ext: float | None = None, cmd: float | None = None) -> None:
+        """Supply voltage [V]; ideal load factor ``nz``, or an external rod force [N]
+        (+ tensile) which switches the load to external; ACU command (layout.CMD_*)."""
+        if vdc is not None:
+            self.u[L.U_VDC] = vdc
+        if nz is not None:
+            self.u[L.U_NZ] = nz
+            self.u[L.U_LOAD_MODE] = L.LOAD_IDEAL
+        if f_ext is not None:
+            self.u[L.U_FEXT] = f_ext
+            self.u[L.U_LOAD_MODE] = L.LOAD_EXTERNAL
+        if cmd is not None:
+            self.u[L.U_CMD] = cmd
+
+    def advance(self, seconds: float) -> np.ndarray:
+        """Integrate ``seconds`` (rounded to whole grid steps); return new record rows."""
+        n = int(round(seconds / self.h))
+        rec = np.empty((n // self.rec_every + 1, L.N_REC))
+        rows = advance(self.x, self.p, self.tab, self.u, n, rec, self.rec_every, 0,
+                       self.fidelity == "averaged")
+        return rec[:rows]
+
+    def energy(self) -> dict[str, float]:
+        """Energy accounts since t = 0 [J] and the balance residual."""
+        x, p = self.x, self.p
+        pos = self.position
+        i0 = min(int(pos * p[L.P_TAB_INV_DX]), int(p[L.P_TAB_N]) - 2)
+        jtot = float(self.tab[i0, L.T_JTOT])
+        ia, ib = x[L.S_IA], x[L.S_IB]
+        e = {
+            "energy_in_j": float(x[L.S_EIN]),
+            "energy_out_j": float(-x[L.S_EROD]),  # work done on the load
+            "copper_loss_j": float(x[L.S_ECU]),
+            "friction_loss_j": float(x[L.S_EFR]),
+            "transmission_loss_j": float(x[L.S_EETA]),
+            "end_stop_loss_j": float(x[L.S_ESTOP]),
+            "kinetic_j": 0.5 * jtot * float(x[L.S_W]) ** 2,
+            "magnetic_j": 0.5 * float(p[L.P_L]) * float(ia**2 + ib**2 + (ia + ib) ** 2),
+        }
+        out = (e["energy_out_j"] + e["copper_loss_j"] + e["friction_loss_j"]
+               + e["transmission_loss_j"] + e["end_stop_loss_j"] + e["kinetic_j"]
+               + e["magnetic_j"])
+        e["balance_residual_j"] = e["energy_in_j"] - out
+        # Relative to the energy that flowed through the actuator in either direction.
+        throughput = max(abs(e["energy_in_j"]), 1e-12) + abs(float(x[L.S_EROD]))
+        e["balance_error"] = abs(e["balance_residual_j"]) / throughput
+        return e
+
+
+@dataclass
+class StrokeResult:
+    direction: str
+    nz: float
+    vdc: float
+    fidelity: str
+    trace: dict[str, np.ndarray]
+    metrics: dict[str, float]
+    energy: dict[str, float] = field(default_factory=dict)
+
+
+def simulate_stroke(prm: EmaParams, *, nz: float, vdc: float, direction: str,
+                    fidelity: str = "switching", t_max: float = 30.0,
+                    settle: float = 0.05) -> StrokeResult:
+    """One extension (from retracted) or retraction (from extended) under the ideal load."""
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction must be one of {DIRECTIONS}, not {direction!r}")
+    plant = Plant(prm, fidelity, start="retracted" if direction == "extend" else "extended")
+    plant.set_inputs(vdc=vdc, nz=nz, cmd=L.CMD_DOWN if direction == "extend" else L.CMD_UP)
+    x0 = plant.position
+    chunks = []
+    while plant.t < t_max:
+        chunks.append(plant.advance(min(0.25, t_max - plant.t)))
+        t_end = plant.x[L.S_TEND]
+        if t_end >= 0.0 and plant.t >= t_end + settle:
+            break
+    rec = np.concatenate(chunks) if chunks else np.empty((0, L.N_REC))
+    trace = {name: rec[:, i].copy() for i, name in enumerate(L.REC_NAMES)}
+    energy = plant.energy()
+    metrics = stroke_metrics(trace, plant, x0)
+    metrics.update({"energy_in_j": energy["energy_in_j"], "energy_out_j": energy["energy_out_j"],
+                    "energy_balance_error": energy["balance_error"]})
+    return StrokeResult(direction, nz, vdc, fidelity, trace, metrics, energy)
+
+
+def stroke_metrics(trace: dict[str, np.ndarray], plant: Plant, x0: float) -> dict[str, float]:
+    """Stroke figures from a trace (see ``hil simulate --help`` for their definitions)."""
+    x = plant.x
+    t = trace["t_s"]
+    t_end = float(x[L.S_TEND])
+    completed = t_end >= 0.0
+    moving = (trace["acu_mode"] == L.ACU_MOVE_DOWN) | (trace["acu_mode"] == L.ACU_MOVE_UP)
+    plateau = float(plant.p[L.P_WPLAT]) * RPM
+    on_plateau = moving & (np.abs(np.abs(trace["speed_demand_rpm"]) - plateau) < 1e-6 * plateau)
+    speed = np.abs(trace["speed_rpm"])
+    t_move = float(x[L.S_TGND] + x[L.S_TCDM])
+    return {
+        "completed": completed,
+        "stroke_mm": abs(plant.position - x0) * 1e3,
+        "stroke_time_s": t_end if completed else float("nan"),
+        "plateau_speed_rpm": float(np.median(speed[on_plateau])) if on_plateau.any() else 0.0,
+        "peak_speed_rpm": float(speed[moving].max()) if moving.any() else 0.0,
+        "peak_phase_current_arms": float(trace["phase_current_arms"][moving].max())
+        if moving.any() else 0.0,
+        "peak_rod_force_n": float(np.abs(trace["rod_force_n"][moving]).max())
+        if moving.any() else 0.0,
+        "mode_switches": int(x[L.S_NSW]),
+        "grounded_fraction": float(x[L.S_TGND]) / t_move if t_move > 0 else 0.0,
+        "t_s_end": float(t[-1]) if len(t) else 0.0,
+    }
