@@ -25,7 +25,7 @@ from .layout import (
 )
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def move_direction(acu_mode):
     """-1 while extending (move-down), +1 while retracting (move-up), 0 when braked."""
     if acu_mode == ACU_MOVE_DOWN:

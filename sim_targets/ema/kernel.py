@@ -36,7 +36,7 @@ from numba import njit
 
 from .firmware import acu_sample, move_direction
 from .layout import (
-    ACU_DOWN, ACU_UP, DRIVE_CDM, DRIVE_GROUNDED, LOAD_IDEAL, N_REC, P_B, P_ETA0, P_ETAINF,
+    ACU_DOWN, ACU_UP, DRIVE_CDM, DRIVE_GROUNDED, LOAD_IDEAL, P_B, P_ETA0, P_ETAINF,
     P_H, P_INV_L, P_INV_SIGF, P_KE, P_KX, P_ND, P_PI_STEPS, P_PWM_STEPS, P_R, P_STROKE,
     P_TAB_INV_DX, P_TAB_N, P_TAU_RMS, P_TC, P_WS, R_ACU, R_DRIVE, R_FEXT, R_IA, R_IB, R_IC,
     R_IDC, R_IRMS, R_SPEED_RPM, R_T, R_VDC, R_VDEM, R_WDEM_RPM, R_X_MM, S_ACU, S_DRIVE,
@@ -58,9 +58,8 @@ PAIR_NEG = np.array([1, 2, 2, 0, 0, 1], dtype=np.int64)
 # past the guard the rest of the step is taken in one piece).
 MAX_PIECES = 64
 
-# Leg kinds for `resolve`.
-LEG_OFF = 0
-LEG_FORCED = 1
+# Helpers take and return scalars only: a numba call that passes arrays pays reference
+# counting on each of them (~70 ns per call measured here), which would dominate a 1 us step.
 
 
 @njit(cache=True)
@@ -85,24 +84,22 @@ def trapezoid(s):
 def elec_angle(theta, nd):
     """Electrical angle of shaft angle ``theta`` in 30-degree units, reduced to [0, 12)."""
     s = nd * theta * SIX_OVER_PI
-    s -= 12.0 * math.floor(s / 12.0)
+    s -= 12.0 * np.floor(s / 12.0)
     if s >= 12.0:  # guard the rounding of floor for s just below a multiple of 12
         s -= 12.0
     return s
 
 
 @njit(cache=True)
-def shapes(s, f):
-    """Fill ``f`` with the three trapezoid shapes (phase b lags a by 120 deg, c leads)."""
-    f[0] = trapezoid(s)
+def shapes(s):
+    """The three trapezoid shapes at ``s`` (phase b lags a by 120 deg, c leads it)."""
     sb = s - 4.0
     if sb < 0.0:
         sb += 12.0
-    f[1] = trapezoid(sb)
     sc = s + 4.0
     if sc >= 12.0:
         sc -= 12.0
-    f[2] = trapezoid(sc)
+    return trapezoid(s), trapezoid(sb), trapezoid(sc)
 
 
 @njit(cache=True)
@@ -119,10 +116,9 @@ def sector(s):
 def time_to_boundary(s, ds_dt):
     """Time until the electrical angle reaches the next odd 30-degree line (sector edge)."""
     if ds_dt > 0.0:
-        nxt = 2.0 * math.floor((s - 1.0) * 0.5) + 3.0
-        return (nxt - s) / ds_dt
+        return (2.0 * np.floor((s - 1.0) * 0.5) + 3.0 - s) / ds_dt
     if ds_dt < 0.0:
-        prv = 2.0 * math.ceil((s - 1.0) * 0.5) - 1.0
+        prv = 2.0 * np.ceil((s - 1.0) * 0.5) - 1.0
         if prv >= s:
             prv -= 2.0
         return (prv - s) / ds_dt
@@ -130,116 +126,99 @@ def time_to_boundary(s, ds_dt):
 
 
 @njit(cache=True)
-def resolve(cur, e, kind, vf, lo, hi, cond, v):
-    """Decide which legs conduct and at what terminal voltage (freewheel diodes).
+def leg_start(forced, vf, hi, i):
+    """(conducting, terminal voltage) of a leg from its gate state and current.
 
-    ``cur``: phase currents into the motor; ``e``: back-EMFs; ``kind``/``vf``: forced legs
-    and their voltage; ``lo``/``hi``: diode rails of off legs. Writes ``cond`` (1/0) and
-    ``v`` (terminal voltage of conducting legs).
-    """
-    n = 0
-    for k in range(3):
-        if kind[k] == LEG_FORCED:
-            cond[k] = 1
-            v[k] = vf[k]
-        elif cur[k] > 0.0:
-            cond[k] = 1
-            v[k] = lo[k]
-        elif cur[k] < 0.0:
-            cond[k] = 1
-            v[k] = hi[k]
-        else:
-            cond[k] = 0
-            v[k] = 0.0
-        n += cond[k]
-    for _ in range(2):
-        if n == 3:
-            break
-        if n == 0:
-            # All legs floating: the diodes rectify if a line EMF exceeds the rail span.
-            kmax, kmin = 0, 0
-            for k in range(1, 3):
-                if e[k] > e[kmax]:
-                    kmax = k
-                if e[k] < e[kmin]:
-                    kmin = k
-            if e[kmax] - e[kmin] > hi[kmax] - lo[kmin]:
-                cond[kmax], v[kmax] = 1, hi[kmax]
-                cond[kmin], v[kmin] = 1, lo[kmin]
-                n = 2
-                continue
-            break
-        vn = 0.0
-        for k in range(3):
-            if cond[k] == 1:
-                vn += v[k] - e[k]
-        vn /= n
-        changed = False
-        for k in range(3):
-            if cond[k] == 0:
-                voc = vn + e[k]
-                if voc > hi[k]:
-                    cond[k], v[k] = 1, hi[k]
-                    n += 1
-                    changed = True
-                elif voc < lo[k]:
-                    cond[k], v[k] = 1, lo[k]
-                    n += 1
-                    changed = True
-        if not changed:
-            break
-    if n == 1:  # one leg alone carries no current
-        for k in range(3):
-            cond[k] = 0
-    return n
+    A forced leg (switch on) is tied to ``vf``. An off leg conducts through its diodes:
+    current into the motor comes from the low rail (0 V), current out of it goes to the
+    upper rail ``hi``; with zero current it floats (then :func:`leg_open` decides)."""
+    if forced:
+        return 1, vf
+    if i > 0.0:
+        return 1, 0.0
+    if i < 0.0:
+        return 1, hi
+    return 0, 0.0
 
 
 @njit(cache=True)
-def rhs(th, w, ia, ib, p, cond, v, t_ideal, eta, jtot, djdth, locked, f, e, fresh, out):
-    """Right-hand side on a smooth piece: ``out`` = d/dt of (ia, ib, w, th), then the powers
-    (P_in, P_cu, P_fric, P_eta, P_rod) [W]. With ``fresh`` False, ``f`` and ``e`` already
-    hold the shapes and EMFs at (th, w) and are reused."""
+def leg_open(c, v, hi, voc):
+    """A floating leg starts conducting when its open voltage ``voc`` leaves the rails."""
+    if c == 1:
+        return 1, v, 0
+    if voc > hi:
+        return 1, hi, 1
+    if voc < 0.0:
+        return 1, 0.0, 1
+    return 0, 0.0, 0
+
+
+@njit(cache=True)
+def resolve(fa, fb, fc, vfa, vfb, vfc, ha, hb, hc, ia, ib, ic, ea, eb, ec):
+    """Which legs conduct and at what terminal voltage.
+
+    Gates: ``f*`` forced (switch on) with voltage ``vf*``, else off with diode upper rail
+    ``h*``. Returns ``(ca, cb, cc, va, vb, vc)``."""
+    ca, va = leg_start(fa, vfa, ha, ia)
+    cb, vb = leg_start(fb, vfb, hb, ib)
+    cc, vc = leg_start(fc, vfc, hc, ic)
+    n = ca + cb + cc
+    if n == 0:
+        # All legs floating: the diodes rectify once a line EMF exceeds the upper rail;
+        # the highest-EMF phase feeds the upper rail, the lowest draws from the low rail.
+        kmax = 0 if (ea >= eb and ea >= ec) else (1 if eb >= ec else 2)
+        kmin = 0 if (ea < eb and ea < ec) else (1 if eb < ec else 2)
+        emax = ea if kmax == 0 else (eb if kmax == 1 else ec)
+        emin = ea if kmin == 0 else (eb if kmin == 1 else ec)
+        hmax = ha if kmax == 0 else (hb if kmax == 1 else hc)
+        if kmax == kmin or emax - emin <= hmax:
+            return 0, 0, 0, 0.0, 0.0, 0.0
+        ca, va = (1, ha) if kmax == 0 else ((1, 0.0) if kmin == 0 else (0, 0.0))
+        cb, vb = (1, hb) if kmax == 1 else ((1, 0.0) if kmin == 1 else (0, 0.0))
+        cc, vc = (1, hc) if kmax == 2 else ((1, 0.0) if kmin == 2 else (0, 0.0))
+    for _ in range(2):
+        n = ca + cb + cc
+        if n == 3:
+            break
+        if n == 1:
+            vn = ca * (va - ea) + cb * (vb - eb) + cc * (vc - ec)
+        else:
+            vn = (ca * (va - ea) + cb * (vb - eb) + cc * (vc - ec)) / n
+        ca, va, cha = leg_open(ca, va, ha, vn + ea)
+        cb, vb, chb = leg_open(cb, vb, hb, vn + eb)
+        cc, vc, chc = leg_open(cc, vc, hc, vn + ec)
+        if cha + chb + chc == 0:
+            break
+    if ca + cb + cc == 1:  # one leg alone carries no current
+        return 0, 0, 0, 0.0, 0.0, 0.0
+    return ca, cb, cc, va, vb, vc
+
+
+@njit(cache=True)
+def rhs(th, w, ia, ib, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth, locked):
+    """Right-hand side on a smooth piece: d/dt of (ia, ib, w, th), then the powers
+    (P_in, P_cu, P_fric, P_eta, P_rod) [W]."""
     ke, r = p[P_KE], p[P_R]
-    if fresh:
-        shapes(elec_angle(th, p[P_ND]), f)
-        e[0] = ke * w * f[0]
-        e[1] = ke * w * f[1]
-        e[2] = ke * w * f[2]
+    fa, fb, fc = shapes(elec_angle(th, p[P_ND]))
+    ea = ke * w * fa
+    eb = ke * w * fb
+    ec = ke * w * fc
     ic = -ia - ib
-    n = cond[0] + cond[1] + cond[2]
+    n = ca + cb + cc
     dia = 0.0
     dib = 0.0
     p_in = 0.0
     if n >= 2:
         # Star point voltage from the conducting legs (their currents sum to zero).
-        vn = 0.0
-        if cond[0] == 1:
-            vn += v[0] - e[0] - r * ia
-        if cond[1] == 1:
-            vn += v[1] - e[1] - r * ib
-        if cond[2] == 1:
-            vn += v[2] - e[2] - r * ic
-            p_in += v[2] * ic
-        vn /= n
+        vn = (ca * (va - ea - r * ia) + cb * (vb - eb - r * ib) + cc * (vc - ec - r * ic)) / n
         inv_l = p[P_INV_L]
-        if cond[0] == 1:
-            dia = (v[0] - vn - r * ia - e[0]) * inv_l
-            p_in += v[0] * ia
-        if cond[1] == 1:
-            dib = (v[1] - vn - r * ib - e[1]) * inv_l
-            p_in += v[1] * ib
-    out[0] = dia
-    out[1] = dib
-    out[5] = p_in
-    out[6] = r * (ia * ia + ib * ib + ic * ic)
+        dia = ca * (va - vn - r * ia - ea) * inv_l
+        dib = cb * (vb - vn - r * ib - eb) * inv_l
+        p_in = ca * va * ia + cb * vb * ib + cc * vc * ic
+    p_cu = r * (ia * ia + ib * ib + ic * ic)
     if locked:
-        out[2] = 0.0
-        out[3] = 0.0
-        out[7] = 0.0
-        out[8] = 0.0
-        out[9] = 0.0
-        return
-    t_m = ke * (f[0] * ia + f[1] * ib + f[2] * ic)
+        return dia, dib, 0.0, 0.0, p_in, p_cu, 0.0, 0.0, 0.0
+    t_m = ke * (fa * ia + fb * ib + fc * ic)
     # Transmission: the load's torque is reduced by eta when it drives the motor and
     # amplified by 1/eta when the motor drives it (seed eq. 15, power-flow direction).
     p_rod = t_ideal * w
@@ -252,20 +231,16 @@ def rhs(th, w, ia, ib, p, cond, v, t_ideal, eta, jtot, djdth, locked, f, e, fres
     t_fr = p[P_TC] * sat + p[P_B] * w
     # Lagrange term of the position-dependent inertia (eq. 16 via h_a): eq. 14 omits it;
     # it is tiny but keeps kinetic energy exact, so the energy balance closes.
-    out[2] = (t_m + t_load - t_fr - 0.5 * djdth * w * w) / jtot
-    out[3] = w
-    out[7] = t_fr * w
-    out[8] = p_rod - t_load * w
-    out[9] = p_rod
+    dw = (t_m + t_load - t_fr - 0.5 * djdth * w * w) / jtot
+    return dia, dib, dw, w, p_in, p_cu, t_fr * w, p_rod - t_load * w, p_rod
 
 
 @njit(cache=True)
-def leg_current(k, ia, ib):
-    if k == 0:
-        return ia
-    if k == 1:
-        return ib
-    return -ia - ib
+def crossing(forced, c, i0, i1):
+    """Fraction of a piece at which a diode leg's current reaches zero (1.0 if it doesn't)."""
+    if forced or c == 0 or i0 * i1 >= 0.0:
+        return 1.0
+    return i0 / (i0 - i1)
 
 
 @njit(cache=True)
@@ -275,30 +250,26 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
     h = p[P_H]
     nd = p[P_ND]
     kx = p[P_KX]
+    ke = p[P_KE]
     stroke = p[P_STROKE]
     pi_steps = int(p[P_PI_STEPS])
     pwm_steps = int(p[P_PWM_STEPS])
     tab_n = int(p[P_TAB_N])
     inv_dx = p[P_TAB_INV_DX]
     rms_a = h / p[P_TAU_RMS]
-    f = np.empty(3)
-    e = np.empty(3)
-    cur = np.empty(3)
-    kind = np.empty(3, dtype=np.int64)
-    vf = np.zeros(3)
-    lo = np.zeros(3)
-    hi = np.zeros(3)
-    cond = np.zeros(3, dtype=np.int64)
-    v = np.zeros(3)
-    k1 = np.zeros(10)
-    k2 = np.zeros(10)
     step = int(x[S_STEP])
-    # Countdown counters instead of a modulo per step (an int modulo costs ~10 ns).
+    # Countdown counters instead of an integer modulo per step.
     pi_left = step % pi_steps
     pwm_j = step % pwm_steps
     rec_left = rec_every - step % rec_every
+    th = x[S_TH]
+    w = x[S_W]
+    ia = x[S_IA]
+    ib = x[S_IB]
     for _ in range(n_steps):
         if pi_left == 0:
+            x[S_TH] = th
+            x[S_W] = w
             acu_sample(x, p, u)
             pi_left = pi_steps
         pi_left -= 1
@@ -312,7 +283,7 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
             duty = min(max(x[S_VDEM] / vdc, 0.0), 1.0)
 
         # Load, inertia and efficiency at the step start (they change on a ms scale).
-        fi = -kx * x[S_TH] * inv_dx
+        fi = -kx * th * inv_dx
         if fi < 0.0:
             fi = 0.0
         elif fi > tab_n - 1.000001:
@@ -341,19 +312,20 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
         if pwm_j == pwm_steps:
             pwm_j = 0
 
+        grounded = (not locked) and drive == DRIVE_GROUNDED
+        cdm = (not locked) and drive == DRIVE_CDM
+        e_in = 0.0
         t_left = h
         pieces = 0
         while t_left > 0.0:
+            pieces += 1
             dt = t_left
             pwm_on = False
             if on_left > 0.0:
                 pwm_on = True
                 if on_left < dt:
                     dt = on_left
-            th = x[S_TH]
-            w = x[S_W]
             s = elec_angle(th, nd)
-            pieces += 1
             if not locked and pieces < MAX_PIECES:
                 # Land just past the next sector edge: commutation and EMF corners are hit
                 # exactly. The 1e-8 overshoot (in 30-degree units) is far above the float
@@ -363,84 +335,72 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                 if tb < dt:
                     dt = min(tb + 1e-8 / abs(ds_dt), t_left)
             # Gate pattern (seed Table 1): one high side on, one low side chopped, third off.
-            for k in range(3):
-                kind[k] = LEG_OFF
-                lo[k] = 0.0
-                hi[k] = vdc
-                vf[k] = 0.0
-            if not locked and drive == DRIVE_GROUNDED:
-                for k in range(3):
-                    kind[k] = LEG_FORCED
-            elif not locked and drive == DRIVE_CDM:
+            fa = fb = fc = grounded
+            vfa = vfb = vfc = 0.0
+            ha = hb = hc = vdc
+            if cdm:
                 q = sector(s)
-                if d > 0.0:
-                    kp_, kn_ = PAIR_POS[q], PAIR_NEG[q]
+                kp_ = PAIR_POS[q] if d > 0.0 else PAIR_NEG[q]
+                kn_ = PAIR_NEG[q] if d > 0.0 else PAIR_POS[q]
+                # high side of kp_ on; low side of kn_ chopped (averaged: its off-time share)
+                hn = (1.0 - duty) * vdc if averaged else vdc
+                fn = pwm_on and not averaged
+                if kp_ == 0:
+                    fa, vfa = True, vdc
+                elif kp_ == 1:
+                    fb, vfb = True, vdc
                 else:
-                    kp_, kn_ = PAIR_NEG[q], PAIR_POS[q]
-                kind[kp_] = LEG_FORCED
-                vf[kp_] = vdc
-                if averaged:
-                    hi[kn_] = (1.0 - duty) * vdc  # off-time share of the upper diode
-                elif pwm_on:
-                    kind[kn_] = LEG_FORCED
-            ia = x[S_IA]
-            ib = x[S_IB]
-            cur[0] = ia
-            cur[1] = ib
-            cur[2] = -ia - ib
-            shapes(s, f)
-            ke_w = p[P_KE] * w
-            e[0] = ke_w * f[0]
-            e[1] = ke_w * f[1]
-            e[2] = ke_w * f[2]
-            resolve(cur, e, kind, vf, lo, hi, cond, v)
+                    fc, vfc = True, vdc
+                if kn_ == 0:
+                    fa, ha = fn, hn
+                elif kn_ == 1:
+                    fb, hb = fn, hn
+                else:
+                    fc, hc = fn, hn
+            ic = -ia - ib
+            sa, sb, sc = shapes(s)
+            ca, cb, cc, va, vb, vc = resolve(fa, fb, fc, vfa, vfb, vfc, ha, hb, hc, ia, ib, ic,
+                                             ke * w * sa, ke * w * sb, ke * w * sc)
 
             # Explicit midpoint on this smooth piece.
-            rhs(th, w, ia, ib, p, cond, v, t_ideal, eta, jtot, djdth, locked, f, e, False, k1)
+            k1 = rhs(th, w, ia, ib, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth,
+                     locked)
             for attempt in range(2):
                 hh = 0.5 * dt
-                rhs(th + hh * k1[3], w + hh * k1[2], ia + hh * k1[0], ib + hh * k1[1], p, cond,
-                    v, t_ideal, eta, jtot, djdth, locked, f, e, True, k2)
+                k2 = rhs(th + hh * k1[3], w + hh * k1[2], ia + hh * k1[0], ib + hh * k1[1], p,
+                         ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth, locked)
                 ia_n = ia + dt * k2[0]
                 ib_n = ib + dt * k2[1]
-                # A diode leg cannot reverse: find the first zero crossing in this piece,
-                # shorten the piece to it (once) and open the leg there.
-                lam = 1.0
-                kz = -1
-                for k in range(3):
-                    if kind[k] == LEG_OFF and cond[k] == 1:
-                        c_new = leg_current(k, ia_n, ib_n)
-                        if c_new * cur[k] < 0.0:
-                            lk = cur[k] / (cur[k] - c_new)
-                            if lk < lam:
-                                lam = lk
-                                kz = k
-                if kz < 0:
-                    break
-                if attempt == 0 and lam < 0.999 and pieces < MAX_PIECES:
+                # A diode leg cannot reverse: shorten the piece (once) to its first zero
+                # crossing and open the leg there.
+                la = crossing(fa, ca, ia, ia_n)
+                lb = crossing(fb, cb, ib, ib_n)
+                lc = crossing(fc, cc, ic, -ia_n - ib_n)
+                lam = min(la, lb, lc)
+                if lam < 0.999 and attempt == 0 and pieces < MAX_PIECES:
                     dt = max(dt * lam, 1e-12)
                     continue
                 break
-            if kz >= 0:
-                if cond[0] + cond[1] + cond[2] == 2:
+            if lam < 1.0:
+                if ca + cb + cc == 2:
                     ia_n = 0.0  # the pair's current ends: all three are zero (star)
                     ib_n = 0.0
-                elif kz == 0:
+                elif la == lam:
                     ia_n = 0.0
-                elif kz == 1:
+                elif lb == lam:
                     ib_n = 0.0
                 else:
                     ia_n = 0.5 * (ia_n - ib_n)
                     ib_n = -ia_n
-            x[S_IA] = ia_n
-            x[S_IB] = ib_n
-            x[S_W] = w + dt * k2[2]
-            x[S_TH] = th + dt * k2[3]
-            x[S_EIN] += dt * k2[5]
-            x[S_ECU] += dt * k2[6]
-            x[S_EFR] += dt * k2[7]
-            x[S_EETA] += dt * k2[8]
-            x[S_EROD] += dt * k2[9]
+            ia = ia_n
+            ib = ib_n
+            w += dt * k2[2]
+            th += dt * k2[3]
+            e_in += dt * k2[4]
+            x[S_ECU] += dt * k2[5]
+            x[S_EFR] += dt * k2[6]
+            x[S_EETA] += dt * k2[7]
+            x[S_EROD] += dt * k2[8]
             t_left -= dt
             if pwm_on:
                 on_left -= dt
@@ -448,21 +408,19 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                     on_left = 0.0
             if t_left < 1e-15:
                 t_left = 0.0
+        x[S_EIN] += e_in
 
         # End stops at 0 and full stroke: inelastic, the kinetic energy is booked.
-        pos = -kx * x[S_TH]
-        w = x[S_W]
+        pos = -kx * th
         if pos > stroke or pos < 0.0:
-            x[S_TH] = -(stroke if pos > stroke else 0.0) / kx
+            th = -(stroke if pos > stroke else 0.0) / kx
             if (pos > stroke and w < 0.0) or (pos < 0.0 and w > 0.0):
                 x[S_ESTOP] += 0.5 * jtot * w * w
-                x[S_W] = 0.0
-        if locked and x[S_W] != 0.0:
-            x[S_ESTOP] += 0.5 * jtot * x[S_W] ** 2
-            x[S_W] = 0.0
+                w = 0.0
+        if locked and w != 0.0:
+            x[S_ESTOP] += 0.5 * jtot * w * w
+            w = 0.0
 
-        ia = x[S_IA]
-        ib = x[S_IB]
         ms = (ia * ia + ib * ib + (ia + ib) * (ia + ib)) / 3.0
         x[S_IMS] += (ms - x[S_IMS]) * rms_a
         if not locked and d != 0.0:
@@ -484,8 +442,8 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
             if rec_row < rec.shape[0]:
                 r = rec[rec_row]
                 r[R_T] = x[S_T]
-                r[R_X_MM] = -kx * x[S_TH] * 1e3
-                r[R_SPEED_RPM] = x[S_W] * RPM
+                r[R_X_MM] = -kx * th * 1e3
+                r[R_SPEED_RPM] = w * RPM
                 r[R_IA] = ia
                 r[R_IB] = ib
                 r[R_IC] = -ia - ib
@@ -498,4 +456,8 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                 r[R_VDC] = vdc
                 r[R_WDEM_RPM] = x[S_WDEM] * RPM
                 rec_row += 1
+    x[S_TH] = th
+    x[S_W] = w
+    x[S_IA] = ia
+    x[S_IB] = ib
     return rec_row
