@@ -122,7 +122,7 @@ class StrokeResult:
 
 
 def simulate_stroke(prm: EmaParams, *, nz: float, vdc: float, direction: str,
-                    fidelity: str = "switching", t_max: float = 30.0,
+                    fidelity: str = "switching", t_max: float = 60.0,
                     settle: float = 0.05) -> StrokeResult:
     """One extension (from retracted) or retraction (from extended) under the ideal load."""
     if direction not in DIRECTIONS:
