@@ -17,7 +17,10 @@ import time
 from rich.console import Console
 from rich.table import Table
 
+from sim_targets.ema.layout import S_W
+
 NOMINAL = {"nz": 1.0, "vdc": 28.0}
+COARSE_STEP = 5e-6  # event-located switching model on a 5 us grid (10 steps per PWM period)
 
 
 def _nominal_extension(fidelity: str, step: float | None = None):
@@ -94,9 +97,17 @@ def plant_benchmark(seconds: float = 2.0, python_seconds: float = 0.002,
         ref.advance(seconds)
         res["reference_step_s"] = 1e-7
         res["ref_position_error_mm"] = abs(sw.position - ref.position) * 1e3
-        w_ref = float(ref.x[3])
-        res["ref_speed_error_pct"] = abs(float(sw.x[3]) - w_ref) / max(abs(w_ref), 1e-9) * 100
+        w_ref = float(ref.x[S_W])
+        res["ref_speed_error_pct"] = abs(float(sw.x[S_W]) - w_ref) / max(abs(w_ref), 1e-9) * 100
         res["averaged_position_error_mm"] = abs(av.position - ref.position) * 1e3
+        # Because PWM edges and commutations are located exactly, the same kernel stays
+        # accurate on a coarser grid: time it at 5 us against the same reference.
+        co = _nominal_extension("switching", step=COARSE_STEP)
+        co_wall = _timed(co, seconds)
+        res["coarse_step_s"] = COARSE_STEP
+        res["coarse_rt_factor"] = seconds / co_wall
+        res["coarse_position_error_mm"] = abs(co.position - ref.position) * 1e3
+        res["coarse_speed_error_pct"] = abs(float(co.x[S_W]) - w_ref) / max(abs(w_ref), 1e-9) * 100
     return res
 
 
@@ -122,3 +133,7 @@ def print_plant_benchmark(res: dict) -> None:
                   f"position {res['ref_position_error_mm']:.4f} mm, speed "
                   f"{res['ref_speed_error_pct']:.3f} %; averaged position "
                   f"{res['averaged_position_error_mm']:.3f} mm")
+        con.print(f"switching on a {res['coarse_step_s'] * 1e6:g} us grid (events exact): "
+                  f"{res['coarse_rt_factor']:.1f}x real time, position "
+                  f"{res['coarse_position_error_mm']:.4f} mm, speed "
+                  f"{res['coarse_speed_error_pct']:.3f} % from the reference")

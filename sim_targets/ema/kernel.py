@@ -36,14 +36,77 @@ from numba import njit
 
 from .firmware import acu_sample, move_direction
 from .layout import (
-    ACU_DOWN, ACU_UP, DRIVE_CDM, DRIVE_GROUNDED, LOAD_IDEAL, P_B, P_ETA0, P_ETAINF,
-    P_H, P_INV_L, P_INV_SIGF, P_KE, P_KX, P_ND, P_PI_STEPS, P_PWM_STEPS, P_R, P_STROKE,
-    P_TAB_INV_DX, P_TAB_N, P_TAU_RMS, P_TC, P_WS, R_ACU, R_DRIVE, R_FEXT, R_IA, R_IB, R_IC,
-    R_IDC, R_IRMS, R_SPEED_RPM, R_T, R_VDC, R_VDEM, R_WDEM_RPM, R_X_MM, S_ACU, S_DRIVE,
-    S_ECU, S_EETA, S_EFR, S_EIN, S_EIN_MARK, S_EROD, S_ESTOP, S_FEXT, S_IA, S_IB, S_IDC,
-    S_IMS, S_STEP,
-    S_T, S_TCDM, S_TGND, S_TH, S_VDEM, S_W, S_WDEM, T_DJDX, T_F1G, T_JTOT, U_FEXT,
-    U_LOAD_MODE, U_NZ, U_VDC,
+    ACU_DOWN,
+    ACU_UP,
+    DRIVE_CDM,
+    DRIVE_GROUNDED,
+    LOAD_IDEAL,
+    P_B,
+    P_ETA0,
+    P_ETAINF,
+    P_H,
+    P_INV_L,
+    P_INV_SIGF,
+    P_KE,
+    P_KX,
+    P_ND,
+    P_PI_STEPS,
+    P_PWM_STEPS,
+    P_R,
+    P_STROKE,
+    P_TAB_INV_DX,
+    P_TAB_N,
+    P_TAU_RMS,
+    P_TC,
+    P_WS,
+    R_ACU,
+    R_DRIVE,
+    R_FEXT,
+    R_IA,
+    R_IB,
+    R_IC,
+    R_IDC,
+    R_IRMS,
+    R_SPEED_RPM,
+    R_T,
+    R_VDC,
+    R_VDEM,
+    R_WDEM_RPM,
+    R_X_MM,
+    S_ACU,
+    S_DRIVE,
+    S_ECU,
+    S_EETA,
+    S_EFR,
+    S_EIN,
+    S_EIN_MARK,
+    S_EROD,
+    S_ESTOP,
+    S_FEXT,
+    S_IA,
+    S_IB,
+    S_IDC,
+    S_IMS,
+    S_LC_DJ,
+    S_LC_ETA,
+    S_LC_J,
+    S_LC_KEY,
+    S_LC_POS,
+    S_STEP,
+    S_T,
+    S_TCDM,
+    S_TGND,
+    S_TH,
+    S_VDEM,
+    S_W,
+    S_WDEM,
+    T_DJDX,
+    T_F1G,
+    T_JTOT,
+    U_FEXT,
+    U_LOAD_MODE,
+    U_NZ,
+    U_VDC,
 )
 
 SIX_OVER_PI = 6.0 / math.pi
@@ -58,11 +121,14 @@ PAIR_NEG = np.array([1, 2, 2, 0, 0, 1], dtype=np.int64)
 # past the guard the rest of the step is taken in one piece).
 MAX_PIECES = 64
 
+# All kernels use numba's "numpy" error model: a division by zero would give inf rather
+# than raise, which removes a branch per division. Every divisor here (L, J_tot, eta, the
+# conducting-leg count, a nonzero speed) is nonzero by construction or by parameter checks.
 # Helpers take and return scalars only: a numba call that passes arrays pays reference
 # counting on each of them (~70 ns per call measured here), which would dominate a 1 us step.
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def trapezoid(s):
     """Back-EMF shape of phase a at electrical angle ``s`` in 30-degree units, 0 <= s < 12.
 
@@ -80,7 +146,7 @@ def trapezoid(s):
     return s - 12.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def elec_angle(theta, nd):
     """Electrical angle of shaft angle ``theta`` in 30-degree units, reduced to [0, 12)."""
     s = nd * theta * SIX_OVER_PI
@@ -90,7 +156,7 @@ def elec_angle(theta, nd):
     return s
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def shapes(s):
     """The three trapezoid shapes at ``s`` (phase b lags a by 120 deg, c leads it)."""
     sb = s - 4.0
@@ -102,7 +168,7 @@ def shapes(s):
     return trapezoid(s), trapezoid(sb), trapezoid(sc)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sector(s):
     """Hall sector 0..5 of eq. 7-9 (sector q covers s in [2q+1, 2q+3))."""
     s1 = s - 1.0
@@ -112,7 +178,7 @@ def sector(s):
     return 5 if q > 5 else q
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def time_to_boundary(s, ds_dt):
     """Time until the electrical angle reaches the next odd 30-degree line (sector edge)."""
     if ds_dt > 0.0:
@@ -125,7 +191,7 @@ def time_to_boundary(s, ds_dt):
     return 1e30
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def leg_start(forced, vf, hi, i):
     """(conducting, terminal voltage) of a leg from its gate state and current.
 
@@ -141,7 +207,7 @@ def leg_start(forced, vf, hi, i):
     return 0, 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def leg_open(c, v, hi, voc):
     """A floating leg starts conducting when its open voltage ``voc`` leaves the rails."""
     if c == 1:
@@ -153,7 +219,7 @@ def leg_open(c, v, hi, voc):
     return 0, 0.0, 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def resolve(fa, fb, fc, vfa, vfb, vfc, ha, hb, hc, ia, ib, ic, ea, eb, ec):
     """Which legs conduct and at what terminal voltage.
 
@@ -194,7 +260,7 @@ def resolve(fa, fb, fc, vfa, vfb, vfc, ha, hb, hc, ia, ib, ic, ea, eb, ec):
     return ca, cb, cc, va, vb, vc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs(th, w, ia, ib, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth, locked):
     """Right-hand side on a smooth piece: d/dt of (ia, ib, w, th), then the powers
     (P_in, P_cu, P_fric, P_eta, P_rod) [W]."""
@@ -235,7 +301,7 @@ def rhs(th, w, ia, ib, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth, loc
     return dia, dib, dw, w, p_in, p_cu, t_fr * w, p_rod - t_load * w, p_rod
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def crossing(forced, c, i0, i1):
     """Fraction of a piece at which a diode leg's current reaches zero (1.0 if it doesn't)."""
     if forced or c == 0 or i0 * i1 >= 0.0:
@@ -243,7 +309,7 @@ def crossing(forced, c, i0, i1):
     return i0 / (i0 - i1)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
     """Integrate ``n_steps`` grid steps of ``p[P_H]``; write a record row every ``rec_every``
     steps into ``rec`` from row ``rec_row`` on. Returns the next free record row."""
@@ -259,13 +325,20 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
     rms_a = h / p[P_TAU_RMS]
     step = int(x[S_STEP])
     # Countdown counters instead of an integer modulo per step.
-    pi_left = step % pi_steps
+    pi_left = (pi_steps - step % pi_steps) % pi_steps  # steps until the next ACU sample
     pwm_j = step % pwm_steps
     rec_left = rec_every - step % rec_every
     th = x[S_TH]
     w = x[S_W]
     ia = x[S_IA]
     ib = x[S_IB]
+    pos_load = x[S_LC_POS]
+    last_key = x[S_LC_KEY]
+    f_ext = x[S_FEXT]
+    jtot = x[S_LC_J]
+    djdth = x[S_LC_DJ]
+    eta = x[S_LC_ETA]
+    t_ideal = -kx * f_ext
     for _ in range(n_steps):
         if pi_left == 0:
             x[S_TH] = th
@@ -282,22 +355,33 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
         if drive == DRIVE_CDM and vdc > 0.0:
             duty = min(max(x[S_VDEM] / vdc, 0.0), 1.0)
 
-        # Load, inertia and efficiency at the step start (they change on a ms scale).
-        fi = -kx * th * inv_dx
-        if fi < 0.0:
-            fi = 0.0
-        elif fi > tab_n - 1.000001:
-            fi = tab_n - 1.000001
-        i0 = int(fi)
-        a = fi - i0
+        # Load, inertia and efficiency: refreshed when the rod has moved 1 um or the load
+        # input changed. F_1g changes by < 0.01 N per um, so this is exact to the table's
+        # own accuracy and saves an exp() and three interpolations on most steps.
+        pos = -kx * th
         if u[U_LOAD_MODE] == LOAD_IDEAL:
-            f_ext = u[U_NZ] * ((1.0 - a) * tab[i0, T_F1G] + a * tab[i0 + 1, T_F1G])
+            load_key = u[U_NZ]
         else:
-            f_ext = u[U_FEXT]
-        jtot = (1.0 - a) * tab[i0, T_JTOT] + a * tab[i0 + 1, T_JTOT]
-        djdth = -kx * ((1.0 - a) * tab[i0, T_DJDX] + a * tab[i0 + 1, T_DJDX])
-        eta = p[P_ETAINF] + (p[P_ETA0] - p[P_ETAINF]) * math.exp(-abs(f_ext) * p[P_INV_SIGF])
-        t_ideal = -kx * f_ext  # x_a = -kx * theta, so a tensile force turns theta negative
+            load_key = u[U_FEXT] + 1e9
+        if abs(pos - pos_load) > 1e-6 or load_key != last_key:
+            pos_load = pos
+            last_key = load_key
+            fi = pos * inv_dx
+            if fi < 0.0:
+                fi = 0.0
+            elif fi > tab_n - 1.000001:
+                fi = tab_n - 1.000001
+            i0 = int(fi)
+            a = fi - i0
+            if u[U_LOAD_MODE] == LOAD_IDEAL:
+                f_ext = u[U_NZ] * ((1.0 - a) * tab[i0, T_F1G] + a * tab[i0 + 1, T_F1G])
+            else:
+                f_ext = u[U_FEXT]
+            jtot = (1.0 - a) * tab[i0, T_JTOT] + a * tab[i0 + 1, T_JTOT]
+            djdth = -kx * ((1.0 - a) * tab[i0, T_DJDX] + a * tab[i0 + 1, T_DJDX])
+            eta = p[P_ETAINF] + (p[P_ETA0] - p[P_ETAINF]) * math.exp(
+                -abs(f_ext) * p[P_INV_SIGF])
+            t_ideal = -kx * f_ext  # x_a = -kx * theta: a tensile force turns theta negative
 
         # PWM of the low-side switch: on for the first duty*T of each carrier period.
         on_left = 0.0
@@ -381,6 +465,8 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                     dt = max(dt * lam, 1e-12)
                     continue
                 break
+            if cc == 0:
+                ib_n = -ia_n  # i_c is derived: keep a floating phase c at exactly zero
             if lam < 1.0:
                 if ca + cb + cc == 2:
                     ia_n = 0.0  # the pair's current ends: all three are zero (star)
@@ -460,4 +546,9 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
     x[S_W] = w
     x[S_IA] = ia
     x[S_IB] = ib
+    x[S_LC_POS] = pos_load
+    x[S_LC_KEY] = last_key
+    x[S_LC_J] = jtot
+    x[S_LC_DJ] = djdth
+    x[S_LC_ETA] = eta
     return rec_row

@@ -36,7 +36,13 @@ S_FEXT = 22  # external rod force at the last step [N], + pulls the rod out (ten
 S_IDC = 23  # DC bus current averaged over the last record interval [A]
 S_TEND = 24  # time the last move ended (brake engaged) [s], -1 while none
 S_EIN_MARK = 25  # S_EIN at the last record (for the interval-averaged DC current)
-N_STATE = 26
+# load cache of the kernel (kept in the state so that chunked calls stay bit-identical)
+S_LC_POS = 26  # rod position at the last load refresh [m]
+S_LC_KEY = 27  # load input at the last refresh (NaN forces a refresh)
+S_LC_J = 28  # J_tot [kg m^2]
+S_LC_DJ = 29  # dJ_tot/dtheta [kg m^2/rad]
+S_LC_ETA = 30  # transmission efficiency
+N_STATE = 31
 
 DRIVE_OFF = 0.0
 DRIVE_GROUNDED = 1.0

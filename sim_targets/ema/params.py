@@ -84,7 +84,7 @@ class EmaParams:
     def __getitem__(self, key: tuple[str, str]) -> float:
         return self.values[key]
 
-    def replace(self, **changes: float) -> "EmaParams":
+    def replace(self, **changes: float) -> EmaParams:
         """Copy with changes given as ``section__key=value``, re-validated."""
         vals = dict(self.values)
         for name, v in changes.items():

@@ -38,6 +38,7 @@ class Plant:
         self.x = np.zeros(L.N_STATE)
         self.u = np.zeros(L.N_INPUT)
         self.x[L.S_TEND] = -1.0
+        self.x[L.S_LC_KEY] = np.nan  # the kernel refreshes its load cache on the first step
         if start == "retracted":
             self.x[L.S_ACU] = L.ACU_UP
         elif start == "extended":

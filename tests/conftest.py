@@ -1,0 +1,33 @@
+"""Shared fixtures: the shipped parameters and a per-session cache of simulated strokes."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+
+from sim_targets.ema import load, simulate_stroke
+
+
+def pytest_addoption(parser):
+    # Twin tests against real devices arrive with the drivers (issue 3); the option is
+    # declared here so that the whole suite shares one way to name a device.
+    parser.addoption("--hw-gpib", default=None, help="VISA address of a real HP 6032A")
+
+
+@pytest.fixture(scope="session")
+def prm():
+    return load()
+
+
+@functools.cache
+def _stroke(nz: float, vdc: float, direction: str, fidelity: str):
+    return simulate_stroke(load(), nz=nz, vdc=vdc, direction=direction, fidelity=fidelity)
+
+
+@pytest.fixture(scope="session")
+def stroke():
+    """``stroke(nz, vdc, direction, fidelity="switching")`` -> cached StrokeResult."""
+    def get(nz, vdc, direction, fidelity="switching"):
+        return _stroke(float(nz), float(vdc), direction, fidelity)
+    return get
