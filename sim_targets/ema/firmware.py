@@ -54,7 +54,7 @@ from .layout import (
 )
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def move_direction(acu_mode):
     """-1 while extending (move-down), +1 while retracting (move-up), 0 when braked."""
     if acu_mode == ACU_MOVE_DOWN:

@@ -3,8 +3,12 @@
 Numba kernels take flat float64 arrays, not objects, so every slot has a named index here.
 Module-level ints are compile-time constants for numba: using them costs nothing.
 
-To extend the model (the discrepancy workflow's switchable effects), append slots at the
-end of a block and bump its ``N_*`` count; nothing else depends on the numbering.
+To extend the model, append slots at the end of a block and bump its ``N_*`` count;
+nothing else depends on the numbering. A switchable physical effect (the discrepancy
+workflow's vocabulary: R(T), ke(T), iron loss, inverter drop, lock device...) is one or
+more ``P_*`` slots filled by ``params.pack`` (zero = off) and read where the physics sits:
+winding terms in ``kernel.rhs``, bridge terms in ``kernel.resolve``, loads at the load
+refresh of ``kernel.advance``; a thermal state would be a new ``S_*`` slot.
 """
 
 # --- state vector `x` (one run of the plant) -------------------------------------------

@@ -205,13 +205,15 @@ def pack(prm: EmaParams, fidelity: str) -> tuple[np.ndarray, np.ndarray]:
         p[j] = round(p[i] / h)
     p[L.P_H] = h
 
-    kin = prm.kinematics
-    tab, stroke, inv_dx = kin.table(
-        kx=kx, tau_g=tau_g,
-        j_motor=v["motor", "rotor_inertia"], j_gear=v["transmission", "gearbox_inertia"],
-        j_screw=v["transmission", "screw_inertia"], m_nut=v["transmission", "nut_mass"],
-        j_leg=v["kinematics", "leg_inertia"],
-    )
+    try:
+        tab, stroke, inv_dx = prm.kinematics.table(
+            kx=kx, tau_g=tau_g,
+            j_motor=v["motor", "rotor_inertia"], j_gear=v["transmission", "gearbox_inertia"],
+            j_screw=v["transmission", "screw_inertia"], m_nut=v["transmission", "nut_mass"],
+            j_leg=v["kinematics", "leg_inertia"],
+        )
+    except ValueError as exc:
+        raise ParameterError(f"{prm.source}: {exc}") from None
     p[L.P_STROKE] = stroke
     p[L.P_TAB_INV_DX] = inv_dx
     p[L.P_TAB_N] = tab.shape[0]
