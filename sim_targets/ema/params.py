@@ -20,7 +20,6 @@ from .kinematics import Kinematics
 
 DEFAULT_PATH = Path(__file__).with_name("params.toml")
 
-INF = math.inf
 
 # (section, key) -> (low, high, low_inclusive). Ranges are physical sanity bounds, wide
 # enough for any actuator of this class, narrow enough to catch unit mistakes.
