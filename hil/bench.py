@@ -40,6 +40,16 @@ def _timed(plant, seconds: float) -> float:
     return time.perf_counter() - t0
 
 
+def _best_of(fidelity: str, seconds: float, repeats: int, step: float | None = None):
+    """Fastest of ``repeats`` identical runs (the usual guard against a shared, noisy
+    machine: other load only ever adds time). Returns (wall seconds, last plant)."""
+    best, plant = float("inf"), None
+    for _ in range(repeats):
+        plant = _nominal_extension(fidelity, step)
+        best = min(best, _timed(plant, seconds))
+    return best, plant
+
+
 def _probe_compile() -> None:
     """Subprocess body: time the first kernel call in an interpreter with an empty cache."""
     t0 = time.perf_counter()
@@ -62,7 +72,7 @@ def _subprocess(code: str, env_extra: dict[str, str]) -> dict:
 
 
 def plant_benchmark(seconds: float = 2.0, python_seconds: float = 0.002,
-                    reference: bool = True) -> dict:
+                    reference: bool = True, repeats: int = 3) -> dict:
     """Run the plant benchmark and return its figures (see ``hil bench plant --help``)."""
     with tempfile.TemporaryDirectory() as cache:
         compile_s = _subprocess("from hil.bench import _probe_compile; _probe_compile()",
@@ -70,16 +80,15 @@ def plant_benchmark(seconds: float = 2.0, python_seconds: float = 0.002,
     # Warm this process's kernel (from the cache) before timing anything.
     _nominal_extension("switching").advance(1e-5)
 
-    sw = _nominal_extension("switching")
-    sw_wall = _timed(sw, seconds)
+    sw_wall, sw = _best_of("switching", seconds, repeats)
     sw_steps = round(seconds / sw.h)
-    av = _nominal_extension("averaged")
-    av_wall = _timed(av, seconds)
+    av_wall, av = _best_of("averaged", seconds, repeats)
     py = _subprocess(f"from hil.bench import _probe_python; _probe_python({python_seconds!r})",
                      {"NUMBA_DISABLE_JIT": "1"})
 
     res = {
         "simulated_s": seconds,
+        "repeats": repeats,
         "compile_s": compile_s,
         "switching_ns_per_step": sw_wall / sw_steps * 1e9,
         "switching_rt_factor": seconds / sw_wall,
@@ -102,8 +111,7 @@ def plant_benchmark(seconds: float = 2.0, python_seconds: float = 0.002,
         res["averaged_position_error_mm"] = abs(av.position - ref.position) * 1e3
         # Because PWM edges and commutations are located exactly, the same kernel stays
         # accurate on a coarser grid: time it at 5 us against the same reference.
-        co = _nominal_extension("switching", step=COARSE_STEP)
-        co_wall = _timed(co, seconds)
+        co_wall, co = _best_of("switching", seconds, repeats, step=COARSE_STEP)
         res["coarse_step_s"] = COARSE_STEP
         res["coarse_rt_factor"] = seconds / co_wall
         res["coarse_position_error_mm"] = abs(co.position - ref.position) * 1e3
@@ -113,7 +121,7 @@ def plant_benchmark(seconds: float = 2.0, python_seconds: float = 0.002,
 
 def print_plant_benchmark(res: dict) -> None:
     t = Table(title=f"plant kernel, nominal extension (Nz 1, 28 V), {res['simulated_s']:g} s "
-                    "simulated, one core")
+                    f"simulated, one core, best of {res['repeats']}")
     t.add_column("model")
     t.add_column("ns per step", justify="right")
     t.add_column("x real time", justify="right")

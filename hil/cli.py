@@ -97,6 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="simulated seconds for the compiled runs (default 2)")
     plant.add_argument("--python-seconds", type=float, default=0.002,
                        help="simulated seconds for the JIT-disabled run (default 0.002)")
+    plant.add_argument("--repeats", type=int, default=3,
+                       help="time each compiled run this many times, keep the fastest")
     plant.add_argument("--no-reference", action="store_true",
                        help="skip the 0.1 us reference run (10x the switching run's time)")
     plant.add_argument("--json", action="store_true", help="print one JSON object instead")
@@ -165,7 +167,7 @@ def cmd_bench_plant(args: argparse.Namespace) -> int:
     from .bench import plant_benchmark, print_plant_benchmark
 
     res = plant_benchmark(seconds=args.seconds, python_seconds=args.python_seconds,
-                          reference=not args.no_reference)
+                          reference=not args.no_reference, repeats=max(1, args.repeats))
     if args.json:
         print(json.dumps(res))
     else:
