@@ -262,11 +262,10 @@ def resolve(fa, fb, fc, vfa, vfb, vfc, ha, hb, hc, ia, ib, ic, ea, eb, ec):
 
 
 @njit(cache=True, error_model="numpy")
-def rhs(th, w, ia, ib, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth, locked):
-    """Right-hand side on a smooth piece: d/dt of (ia, ib, w, th), then the powers
-    (P_in, P_cu, P_fric, P_eta, P_rod) [W]."""
+def rhs(w, ia, ib, fa, fb, fc, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth, locked):
+    """Right-hand side on a smooth piece, given the back-EMF shapes ``f*`` at the shaft
+    angle: d/dt of (ia, ib, w, th), then the powers (P_in, P_cu, P_fric, P_eta, P_rod) [W]."""
     ke, r = p[P_KE], p[P_R]
-    fa, fb, fc = shapes(elec_angle(th, p[P_ND]))
     ea = ke * w * fa
     eb = ke * w * fb
     ec = ke * w * fc
@@ -300,6 +299,19 @@ def rhs(th, w, ia, ib, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth, loc
     # it is tiny but keeps kinetic energy exact, so the energy balance closes.
     dw = (t_m + t_load - t_fr - 0.5 * djdth * w * w) / jtot
     return dia, dib, dw, w, p_in, p_cu, t_fr * w, p_rod - t_load * w, p_rod
+
+
+@njit(cache=True, error_model="numpy")
+def gate(k, kp, kn, chopped_on, hn, vdc):
+    """CDM gate state of leg ``k`` (seed Table 1): ``(forced, forced voltage, diode rail)``.
+
+    Leg ``kp``: high side on. Leg ``kn``: low side chopped (forced to 0 V while on; in the
+    averaged bridge its upper rail is the off-time share ``hn``). Other leg: all off."""
+    if k == kp:
+        return True, vdc, vdc
+    if k == kn:
+        return chopped_on, 0.0, hn
+    return False, 0.0, vdc
 
 
 @njit(cache=True, error_model="numpy")
@@ -420,39 +432,31 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                 if tb < dt:
                     dt = min(tb + 1e-8 / abs(ds_dt), t_left)
             # Gate pattern (seed Table 1): one high side on, one low side chopped, third off.
-            fa = fb = fc = grounded
-            vfa = vfb = vfc = 0.0
-            ha = hb = hc = vdc
             if cdm:
                 q = sector(s)
                 kp_ = PAIR_POS[q] if d > 0.0 else PAIR_NEG[q]
                 kn_ = PAIR_NEG[q] if d > 0.0 else PAIR_POS[q]
-                # high side of kp_ on; low side of kn_ chopped (averaged: its off-time share)
                 hn = (1.0 - duty) * vdc if averaged else vdc
                 fn = pwm_on and not averaged
-                if kp_ == 0:
-                    fa, vfa = True, vdc
-                elif kp_ == 1:
-                    fb, vfb = True, vdc
-                else:
-                    fc, vfc = True, vdc
-                if kn_ == 0:
-                    fa, ha = fn, hn
-                elif kn_ == 1:
-                    fb, hb = fn, hn
-                else:
-                    fc, hc = fn, hn
+                fa, vfa, ha = gate(0, kp_, kn_, fn, hn, vdc)
+                fb, vfb, hb = gate(1, kp_, kn_, fn, hn, vdc)
+                fc, vfc, hc = gate(2, kp_, kn_, fn, hn, vdc)
+            else:  # Grounded Mode: every low side on; otherwise every switch off
+                fa = fb = fc = grounded
+                vfa = vfb = vfc = 0.0
+                ha = hb = hc = vdc
             ic = -ia - ib
             sa, sb, sc = shapes(s)
             ca, cb, cc, va, vb, vc = resolve(fa, fb, fc, vfa, vfb, vfc, ha, hb, hc, ia, ib, ic,
                                              ke * w * sa, ke * w * sb, ke * w * sc)
 
             # Explicit midpoint on this smooth piece.
-            k1 = rhs(th, w, ia, ib, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth,
-                     locked)
+            k1 = rhs(w, ia, ib, sa, sb, sc, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot,
+                     djdth, locked)
             for attempt in range(2):
                 hh = 0.5 * dt
-                k2 = rhs(th + hh * k1[3], w + hh * k1[2], ia + hh * k1[0], ib + hh * k1[1], p,
+                ma, mb, mc = shapes(elec_angle(th + hh * k1[3], nd))
+                k2 = rhs(w + hh * k1[2], ia + hh * k1[0], ib + hh * k1[1], ma, mb, mc, p,
                          ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth, locked)
                 ia_n = ia + dt * k2[0]
                 ib_n = ib + dt * k2[1]
