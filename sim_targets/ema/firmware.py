@@ -19,10 +19,12 @@ from numba import njit
 
 from .layout import (
     ACU_DOWN,
+    ACU_HALTED,
     ACU_MOVE_DOWN,
     ACU_MOVE_UP,
     ACU_UP,
     CMD_DOWN,
+    CMD_STOP,
     CMD_UP,
     DRIVE_CDM,
     DRIVE_GROUNDED,
@@ -51,6 +53,7 @@ from .layout import (
     S_W,
     S_WDEM,
     U_CMD,
+    U_WLIM,
 )
 
 
@@ -71,10 +74,13 @@ def acu_sample(x, p, u):
     acu = x[S_ACU]
     cmd = u[U_CMD]
     # A move command is accepted from rest or as a reversal; the same command is a no-op.
+    # A stop brakes the rod where it is (the bench's abort); a move request restarts it.
     if cmd == CMD_DOWN and acu != ACU_MOVE_DOWN and acu != ACU_DOWN:
         acu = ACU_MOVE_DOWN
     elif cmd == CMD_UP and acu != ACU_MOVE_UP and acu != ACU_UP:
         acu = ACU_MOVE_UP
+    elif cmd == CMD_STOP and (acu == ACU_MOVE_DOWN or acu == ACU_MOVE_UP):
+        acu = ACU_HALTED
     if acu != x[S_ACU]:
         x[S_ACU] = acu
         x[S_TMOVE] = t
@@ -105,6 +111,8 @@ def acu_sample(x, p, u):
     w_ramp = p[P_ACC] * (t - x[S_TMOVE] + ts)
     w_stop = math.sqrt(2.0 * p[P_DEC] * max(remaining, 0.0) / p[P_KX])
     w_mag = min(p[P_WPLAT], w_ramp, w_stop)
+    if u[U_WLIM] > 0.0:
+        w_mag = min(w_mag, u[U_WLIM])
     if w_mag < p[P_WCREEP]:
         w_mag = p[P_WCREEP]
     x[S_WDEM] = d * w_mag

@@ -38,20 +38,40 @@ from numba import njit
 from .firmware import acu_sample, move_direction
 from .layout import (
     ACU_DOWN,
+    ACU_HALTED,
     ACU_UP,
     DRIVE_CDM,
     DRIVE_GROUNDED,
     LOAD_IDEAL,
+    LOAD_SERVO,
+    P_AC,
     P_B,
+    P_BCY,
+    P_BETA,
+    P_CBUS,
+    P_CLC,
+    P_CLEAK,
+    P_DPLAM,
     P_ETA0,
     P_ETAINF,
+    P_GCV,
     P_H,
     P_INV_L,
     P_INV_SIGF,
+    P_INV_TCV,
+    P_IRATED,
+    P_ISINK,
+    P_JBENCH,
     P_KE,
+    P_KLC,
+    P_KV,
     P_KX,
+    P_MCY,
     P_ND,
     P_PI_STEPS,
+    P_PMAX,
+    P_PS,
+    P_PT,
     P_PWM_STEPS,
     P_R,
     P_STROKE,
@@ -59,7 +79,12 @@ from .layout import (
     P_TAB_N,
     P_TAU_RMS,
     P_TC,
+    P_V0,
     P_WS,
+    P_WV,
+    P_YMAX,
+    P_YMIN,
+    P_ZV,
     R_ACU,
     R_DRIVE,
     R_FEXT,
@@ -68,46 +93,78 @@ from .layout import (
     R_IC,
     R_IDC,
     R_IRMS,
+    R_ISUP,
+    R_P1,
+    R_P2,
+    R_REG,
     R_SPEED_RPM,
     R_T,
+    R_VALVE,
     R_VDC,
     R_VDEM,
     R_WDEM_RPM,
     R_X_MM,
+    R_XV,
+    R_YCY_MM,
+    REG_CC,
+    REG_CV,
+    REG_OFF,
+    REG_PL,
+    REG_UNREG,
     S_ACU,
     S_DRIVE,
     S_ECU,
     S_EETA,
     S_EFR,
     S_EIN,
-    S_EIN_MARK,
     S_EROD,
     S_ESTOP,
+    S_ESUP,
     S_FEXT,
     S_IA,
     S_IB,
     S_IDC,
     S_IMS,
+    S_ISUP,
+    S_ISUPI,
     S_LC_DJ,
     S_LC_ETA,
     S_LC_J,
     S_LC_KEY,
     S_LC_POS,
+    S_P1,
+    S_P2,
+    S_QBR,
+    S_QBR_MARK,
+    S_QSUP,
+    S_QSUP_MARK,
+    S_REG,
     S_STEP,
     S_T,
     S_TCDM,
     S_TGND,
     S_TH,
+    S_VBUS,
+    S_VCY,
     S_VDEM,
+    S_VV,
     S_W,
     S_WDEM,
+    S_XV,
+    S_YCY,
+    SUPPLY_MODEL,
     T_DJDX,
     T_F1G,
     T_JTOT,
     U_FEXT,
+    U_ISET,
     U_LOAD_MODE,
     U_NZ,
+    U_SUPPLY_MODE,
+    U_SUPPLY_ON,
+    U_VALVE,
     U_VDC,
+    U_VSET,
 )
 
 SIX_OVER_PI = 6.0 / math.pi
@@ -322,6 +379,76 @@ def crossing(forced, c, i0, i1):
     return i0 / (i0 - i1)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def orifice(dp, dp_lam):
+    """sign(dp) * sqrt(|dp|) of turbulent orifice flow, made linear below ``dp_lam`` so
+    that the flow stays differentiable (and the integration non-stiff) at dp = 0."""
+    a = abs(dp)
+    if a < dp_lam:
+        return dp / math.sqrt(dp_lam)
+    return math.copysign(math.sqrt(a), dp)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def servo_rhs(xv, vv, p1, p2, y, vy, f_lc, u_valve, p):
+    """Hydraulic load servo (DESIGN.md 5): d/dt of (x_v, v_v, p_A, p_B, y, v_y).
+
+    Spool: second order, ``x_v'' = w_v^2 (u - x_v) - 2 z w_v x_v'``. Four-way critically
+    centred valve, ``Q = K_v x_v sqrt(dp)`` per metering land. Double-rod cylinder, chamber
+    A pushes the rod in the extension direction; each chamber ``p' = beta/V (Q -+ A v_y)``
+    with internal leakage A -> B. The piston carries ``-f_lc``, the load cell's reaction."""
+    wv = p[P_WV]
+    dvv = wv * wv * (u_valve - xv) - 2.0 * p[P_ZV] * wv * vv
+    kv = p[P_KV] * xv
+    dpl = p[P_DPLAM]
+    if xv >= 0.0:  # P -> A, B -> T
+        q1 = kv * orifice(p[P_PS] - p1, dpl)
+        q2 = -kv * orifice(p2 - p[P_PT], dpl)
+    else:  # A -> T, P -> B
+        q1 = kv * orifice(p1 - p[P_PT], dpl)
+        q2 = -kv * orifice(p[P_PS] - p2, dpl)
+    a = p[P_AC]
+    ql = p[P_CLEAK] * (p1 - p2)
+    v1 = p[P_V0] + a * (y - p[P_YMIN])
+    v2 = p[P_V0] + a * (p[P_YMAX] - y)
+    dp1 = p[P_BETA] * (q1 - a * vy - ql) / v1
+    dp2 = p[P_BETA] * (q2 + a * vy + ql) / v2
+    dvy = (a * (p1 - p2) - f_lc - p[P_BCY] * vy) / p[P_MCY]
+    return vv, dvv, dp1, dp2, vy, dvy
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def supply_rhs(v, integ, i_bridge, vset, iset, on, p):
+    """HP 6032A output stage on the DC bus: ``(dV/dt, d(integral)/dt, i_out, regulation)``.
+
+    A PI voltage regulator asks for a current; it is clipped to the current limit
+    ``min(ISET, rating, P_max / V)`` (CC, or the 1 kW autoranging envelope) and to the
+    down-programmer's small sink current (the unit cannot absorb regenerated power).
+    The bus capacitance integrates the difference with the bridge's current."""
+    c = p[P_CBUS]
+    if not on:
+        return -i_bridge / c, 0.0, 0.0, REG_OFF
+    e = vset - v
+    i_pl = min(p[P_IRATED], p[P_PMAX] / max(v, 0.5))
+    i_hi = min(iset, i_pl)
+    i_lo = -p[P_ISINK]
+    i_cmd = p[P_GCV] * e + integ
+    dint = p[P_GCV] * e * p[P_INV_TCV]
+    reg = REG_CV
+    i = i_cmd
+    if i_cmd > i_hi:
+        i = i_hi
+        reg = REG_CC if iset <= i_pl else REG_PL
+        if dint > 0.0:
+            dint = 0.0  # anti-windup: a limited regulator stops integrating
+    elif i_cmd < i_lo:
+        i = i_lo
+        reg = REG_UNREG
+        if dint < 0.0:
+            dint = 0.0
+    return (i - i_bridge) / c, dint, i, reg
+
+
 @njit(cache=True, error_model="numpy")
 def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
     """Integrate ``n_steps`` grid steps of ``p[P_H]``; write a record row every ``rec_every``
@@ -352,6 +479,31 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
     djdth = x[S_LC_DJ]
     eta = x[S_LC_ETA]
     t_ideal = -kx * f_ext
+    # Hydraulic load servo and modelled supply: integrated on the same pieces as the EMA.
+    servo = u[U_LOAD_MODE] == LOAD_SERVO
+    sup = u[U_SUPPLY_MODE] == SUPPLY_MODEL
+    klc = p[P_KLC]
+    clc = p[P_CLC]
+    u_valve = min(max(u[U_VALVE], -1.0), 1.0)
+    xv = x[S_XV]
+    vv = x[S_VV]
+    p1 = x[S_P1]
+    p2 = x[S_P2]
+    ycy = x[S_YCY]
+    vcy = x[S_VCY]
+    vbus = x[S_VBUS]
+    sup_i = x[S_ISUPI]
+    vset = u[U_VSET]
+    iset = u[U_ISET]
+    sup_on = u[U_SUPPLY_ON] > 0.5
+    reg = x[S_REG]
+    if servo:
+        jtot = p[P_JBENCH]  # the leg is not on the bench: the cylinder is the load
+        djdth = 0.0
+    # Stage values of the servo and supply (typed here; only read when their flag is set).
+    h1 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    s1 = (0.0, 0.0, 0.0, 0.0)
+    f2 = 0.0
     for _ in range(n_steps):
         if pi_left == 0:
             x[S_TH] = th
@@ -359,10 +511,12 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
             acu_sample(x, p, u)
             pi_left = pi_steps
         pi_left -= 1
-        vdc = u[U_VDC]
+        vdc = vbus if sup else u[U_VDC]
+        inv_vdc = 1.0 / vdc if vdc > 0.0 else 0.0  # a dead bus carries no bridge current
         acu = x[S_ACU]
         drive = x[S_DRIVE]
-        locked = acu == ACU_UP or acu == ACU_DOWN  # electromagnetic brake holds the shaft
+        # electromagnetic brake holds the shaft
+        locked = acu == ACU_UP or acu == ACU_DOWN or acu == ACU_HALTED
         d = move_direction(acu)
         duty = 0.0
         if drive == DRIVE_CDM and vdc > 0.0:
@@ -372,11 +526,17 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
         # input changed. F_1g changes by < 0.01 N per um, so this is exact to the table's
         # own accuracy and saves an exp() and three interpolations on most steps.
         pos = -kx * th
-        if u[U_LOAD_MODE] == LOAD_IDEAL:
+        if servo:
+            # Load-cell force, + tensile on the EMA rod (x_a = -kx th, v_a = -kx w).
+            f_ext = klc * (ycy - pos) + clc * (vcy + kx * w)
+            eta = p[P_ETAINF] + (p[P_ETA0] - p[P_ETAINF]) * math.exp(
+                -abs(f_ext) * p[P_INV_SIGF])
+            t_ideal = -kx * f_ext
+        elif u[U_LOAD_MODE] == LOAD_IDEAL:
             load_key = u[U_NZ]
         else:
             load_key = u[U_FEXT] + 1e9
-        if abs(pos - pos_load) > 1e-6 or load_key != last_key:
+        if not servo and (abs(pos - pos_load) > 1e-6 or load_key != last_key):
             pos_load = pos
             last_key = load_key
             fi = pos * inv_dx
@@ -451,11 +611,23 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                                              ke * w * sa, ke * w * sb, ke * w * sc)
 
             # Explicit midpoint on this smooth piece.
+            if servo:
+                f1 = klc * (ycy + kx * th) + clc * (vcy + kx * w)
+                t_ideal = -kx * f1
+                h1 = servo_rhs(xv, vv, p1, p2, ycy, vcy, f1, u_valve, p)
             k1 = rhs(w, ia, ib, sa, sb, sc, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot,
                      djdth, locked)
+            if sup:
+                s1 = supply_rhs(vbus, sup_i, k1[4] * inv_vdc, vset, iset, sup_on, p)
             for attempt in range(2):
                 hh = 0.5 * dt
                 ma, mb, mc = shapes(elec_angle(th + hh * k1[3], nd))
+                if servo:
+                    # The load-cell force at the midpoint, from both rods' midpoint states:
+                    # this is what couples EMA and cylinder inside the step.
+                    f2 = (klc * (ycy + hh * h1[4] + kx * (th + hh * k1[3]))
+                          + clc * (vcy + hh * h1[5] + kx * (w + hh * k1[2])))
+                    t_ideal = -kx * f2
                 k2 = rhs(w + hh * k1[2], ia + hh * k1[0], ib + hh * k1[1], ma, mb, mc, p,
                          ca, cb, cc, va, vb, vc, t_ideal, eta, jtot, djdth, locked)
                 ia_n = ia + dt * k2[0]
@@ -483,6 +655,24 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                 else:
                     ia_n = 0.5 * (ia_n - ib_n)
                     ib_n = -ia_n
+            if servo:
+                h2 = servo_rhs(xv + hh * h1[0], vv + hh * h1[1], p1 + hh * h1[2],
+                               p2 + hh * h1[3], ycy + hh * h1[4], vcy + hh * h1[5], f2,
+                               u_valve, p)
+                xv += dt * h2[0]
+                vv += dt * h2[1]
+                p1 += dt * h2[2]
+                p2 += dt * h2[3]
+                ycy += dt * h2[4]
+                vcy += dt * h2[5]
+            if sup:
+                s2 = supply_rhs(vbus + hh * s1[0], sup_i + hh * s1[1], k2[4] * inv_vdc, vset,
+                                iset, sup_on, p)
+                x[S_QSUP] += dt * s2[2]
+                x[S_ESUP] += dt * (vbus + hh * s1[0]) * s2[2]
+                vbus += dt * s2[0]
+                sup_i += dt * s2[1]
+                reg = s2[3]
             ia = ia_n
             ib = ib_n
             w += dt * k2[2]
@@ -500,6 +690,8 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
             if t_left < 1e-15:
                 t_left = 0.0
         x[S_EIN] += e_in
+        if vdc > 0.0:
+            x[S_QBR] += e_in / vdc  # the rail is constant over the step
 
         # End stops at 0 and full stroke: inelastic, the kinetic energy is booked.
         pos = -kx * th
@@ -512,6 +704,22 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
             x[S_ESTOP] += 0.5 * jtot * w * w
             w = 0.0
 
+        if servo:
+            # Hard limits: spool travel, cavitation (no pressure below 0 Pa absolute),
+            # cylinder end stops far outside the EMA's stroke.
+            if xv > 1.0 or xv < -1.0:
+                xv = 1.0 if xv > 0.0 else -1.0
+                vv = 0.0
+            p1 = max(p1, 0.0)
+            p2 = max(p2, 0.0)
+            if ycy < p[P_YMIN] or ycy > p[P_YMAX]:
+                ycy = min(max(ycy, p[P_YMIN]), p[P_YMAX])
+                vcy = 0.0
+        if sup:
+            if not sup_on:
+                sup_i = 0.0
+            vbus = max(vbus, 0.0)
+
         ms = (ia * ia + ib * ib + (ia + ib) * (ia + ib)) / 3.0
         x[S_IMS] += (ms - x[S_IMS]) * rms_a
         if not locked and d != 0.0:
@@ -519,6 +727,8 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                 x[S_TGND] += h
             elif drive == DRIVE_CDM:
                 x[S_TCDM] += h
+        if servo:  # the load-cell force at the end of the step, for the record
+            f_ext = klc * (ycy + kx * th) + clc * (vcy + kx * w)
         x[S_FEXT] = f_ext
         step += 1
         x[S_STEP] = step
@@ -528,8 +738,11 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
             rec_left = rec_every
             # DC bus current averaged over the record interval, as a supply's IOUT reads it
             # (the instantaneous bus current is chopped at the PWM frequency).
-            x[S_IDC] = (x[S_EIN] - x[S_EIN_MARK]) / (rec_every * h * vdc) if vdc > 0.0 else 0.0
-            x[S_EIN_MARK] = x[S_EIN]
+            x[S_IDC] = (x[S_QBR] - x[S_QBR_MARK]) / (rec_every * h)
+            x[S_QBR_MARK] = x[S_QBR]
+            if sup:
+                x[S_ISUP] = (x[S_QSUP] - x[S_QSUP_MARK]) / (rec_every * h)
+                x[S_QSUP_MARK] = x[S_QSUP]
             if rec_row < rec.shape[0]:
                 r = rec[rec_row]
                 r[R_T] = x[S_T]
@@ -544,8 +757,15 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                 r[R_ACU] = x[S_ACU]
                 r[R_FEXT] = f_ext
                 r[R_IDC] = x[S_IDC]
-                r[R_VDC] = vdc
+                r[R_VDC] = vbus if sup else vdc
                 r[R_WDEM_RPM] = x[S_WDEM] * RPM
+                r[R_ISUP] = x[S_ISUP] if sup else x[S_IDC]
+                r[R_REG] = reg if sup else REG_CV
+                r[R_XV] = xv
+                r[R_P1] = p1
+                r[R_P2] = p2
+                r[R_YCY_MM] = ycy * 1e3
+                r[R_VALVE] = u_valve
                 rec_row += 1
     x[S_TH] = th
     x[S_W] = w
@@ -556,4 +776,13 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
     x[S_LC_J] = jtot
     x[S_LC_DJ] = djdth
     x[S_LC_ETA] = eta
+    x[S_XV] = xv
+    x[S_VV] = vv
+    x[S_P1] = p1
+    x[S_P2] = p2
+    x[S_YCY] = ycy
+    x[S_VCY] = vcy
+    x[S_VBUS] = vbus
+    x[S_ISUPI] = sup_i
+    x[S_REG] = reg
     return rec_row

@@ -37,16 +37,32 @@ S_TGND = 19  # time spent in Grounded Mode during moves [s]
 S_TCDM = 20  # time spent in CDM during moves [s]
 S_STEP = 21  # integer step counter of the switching kernel (stored as float)
 S_FEXT = 22  # external rod force at the last step [N], + pulls the rod out (tensile)
-S_IDC = 23  # DC bus current averaged over the last record interval [A]
+S_IDC = 23  # DC bus current into the bridge averaged over the last record interval [A]
 S_TEND = 24  # time the last move ended (brake engaged) [s], -1 while none
-S_EIN_MARK = 25  # S_EIN at the last record (for the interval-averaged DC current)
+S_QBR_MARK = 25  # S_QBR at the last record (for the interval-averaged DC current)
 # load cache of the kernel (kept in the state so that chunked calls stay bit-identical)
 S_LC_POS = 26  # rod position at the last load refresh [m]
 S_LC_KEY = 27  # load input at the last refresh (NaN forces a refresh)
 S_LC_J = 28  # J_tot [kg m^2]
 S_LC_DJ = 29  # dJ_tot/dtheta [kg m^2/rad]
 S_LC_ETA = 30  # transmission efficiency
-N_STATE = 31
+# hydraulic load servo (LOAD_SERVO only; seed 000 Fig. 2, DESIGN.md 5)
+S_XV = 31  # servo-valve spool position, normalised to rated travel [-1, 1]
+S_VV = 32  # spool velocity [1/s]
+S_P1 = 33  # pressure of chamber A, which pushes the rod in the extension direction [Pa]
+S_P2 = 34  # pressure of chamber B [Pa]
+S_YCY = 35  # cylinder rod position on the EMA axis [m] (load cell relaxed at y = x_a)
+S_VCY = 36  # cylinder rod velocity [m/s]
+# modelled DC supply (SUPPLY_MODEL only): output stage of the HP 6032A into the bus
+S_VBUS = 37  # DC bus voltage = supply output voltage [V]
+S_ISUPI = 38  # integral part of the supply's CV regulator [A]
+S_QSUP = 39  # charge delivered by the supply [C]
+S_QSUP_MARK = 40  # S_QSUP at the last record (for the interval-averaged output current)
+S_ESUP = 41  # energy delivered by the supply [J]
+S_ISUP = 42  # supply output current averaged over the last record interval [A]
+S_REG = 43  # regulation state of the supply (REG_*) at the last step
+S_QBR = 44  # charge drawn by the bridge from the DC bus [C]
+N_STATE = 45
 
 DRIVE_OFF = 0.0
 DRIVE_GROUNDED = 1.0
@@ -56,21 +72,39 @@ ACU_UP = 0.0  # retracted and braked
 ACU_DOWN = 1.0  # extended and braked
 ACU_MOVE_UP = 2.0  # retracting
 ACU_MOVE_DOWN = 3.0  # extending
+ACU_HALTED = 4.0  # braked mid-stroke after a stop command
+
+REG_OFF = 0.0  # supply output off
+REG_CV = 1.0  # constant voltage
+REG_CC = 2.0  # constant current: the load wants more than ISET
+REG_PL = 3.0  # power limited: at the 1 kW autoranging envelope (or the 50 A rating)
+REG_UNREG = 4.0  # unregulated: the load pushes the output up faster than it can sink
 
 # --- inputs `u` (set by the caller between kernel calls) -------------------------------
 U_VDC = 0  # DC bus voltage at the ACU [V]
 U_NZ = 1  # load factor for the ideal load
 U_FEXT = 2  # external rod force [N] when U_LOAD_MODE == LOAD_EXTERNAL
 U_LOAD_MODE = 3
-U_CMD = 4  # CMD_HOLD / CMD_DOWN / CMD_UP
-N_INPUT = 5
+U_CMD = 4  # CMD_HOLD / CMD_DOWN / CMD_UP / CMD_STOP
+U_WLIM = 5  # speed limit of the move request [rad/s], 0 = none
+U_VALVE = 6  # servo-valve command, normalised [-1, 1] (LOAD_SERVO)
+U_SUPPLY_MODE = 7  # SUPPLY_IDEAL (bus at U_VDC) / SUPPLY_MODEL
+U_VSET = 8  # programmed supply voltage [V] (SUPPLY_MODEL)
+U_ISET = 9  # programmed supply current limit [A]
+U_SUPPLY_ON = 10  # output relay: 1 on, 0 off
+N_INPUT = 11
 
 LOAD_IDEAL = 0.0  # F_ext = Nz * F_1g(x_a)
 LOAD_EXTERNAL = 1.0  # F_ext = u[U_FEXT]
+LOAD_SERVO = 2.0  # F_ext = load-cell force of the hydraulic servo, integrated with the EMA
+
+SUPPLY_IDEAL = 0.0
+SUPPLY_MODEL = 1.0
 
 CMD_HOLD = 0.0
 CMD_DOWN = 1.0  # extend (landing gear down)
 CMD_UP = 2.0  # retract
+CMD_STOP = 3.0  # bridge off and brake on where the rod is
 
 # --- kernel parameters `p` (derived from params.toml by params.pack) -------------------
 P_R = 0
@@ -103,7 +137,32 @@ P_TAB_INV_DX = 26
 P_TAB_N = 27
 P_PWM_STEPS = 28  # switching: steps per PWM period (integer, exact)
 P_PI_STEPS = 29  # switching: steps per PI sample (integer, exact)
-N_PARAM = 30
+P_JBENCH = 30  # inertia at the motor shaft without the leg (on the bench) [kg m^2]
+# hydraulic load servo
+P_WV = 31  # spool natural frequency [rad/s]
+P_ZV = 32  # spool damping ratio
+P_KV = 33  # valve flow gain at full spool travel [m^3/s/sqrt(Pa)] (Q = K_v x_v sqrt(dp))
+P_PS = 34  # supply pressure [Pa]
+P_PT = 35  # tank pressure [Pa]
+P_DPLAM = 36  # pressure drop below which orifice flow is taken laminar (linear) [Pa]
+P_AC = 37  # piston area, both sides (double-rod cylinder) [m^2]
+P_BETA = 38  # effective bulk modulus of oil and lines [Pa]
+P_V0 = 39  # dead volume of each chamber with its line [m^3]
+P_YMIN = 40  # cylinder rod position with chamber A empty [m]
+P_YMAX = 41  # cylinder rod position with chamber B empty [m]
+P_CLEAK = 42  # internal leakage A -> B [m^3/s/Pa]
+P_MCY = 43  # piston and rod mass [kg]
+P_BCY = 44  # piston viscous (seal) friction [N s/m]
+P_KLC = 45  # load-cell stiffness [N/m]
+P_CLC = 46  # load-cell (joint) damping [N s/m]
+# supply output stage
+P_CBUS = 47  # bus capacitance: supply output plus ACU DC link [F]
+P_GCV = 48  # CV regulator transconductance [A/V]
+P_INV_TCV = 49  # 1 / integral time of the CV regulator [1/s]
+P_PMAX = 50  # autoranging power envelope [W]
+P_IRATED = 51  # current rating [A]
+P_ISINK = 52  # down-programmer sink current [A]
+N_PARAM = 53
 
 # --- kinematics table `tab` (uniform in rod position, row i at x = i / P_TAB_INV_DX) ----
 T_F1G = 0  # rod force at Nz = 1 [N], + tensile
@@ -126,9 +185,17 @@ R_FEXT = 10
 R_IDC = 11
 R_VDC = 12
 R_WDEM_RPM = 13
-N_REC = 14
+R_ISUP = 14
+R_REG = 15
+R_XV = 16
+R_P1 = 17
+R_P2 = 18
+R_YCY_MM = 19
+R_VALVE = 20
+N_REC = 21
 REC_NAMES = (
     "t_s", "position_mm", "speed_rpm", "ia_a", "ib_a", "ic_a", "phase_current_arms",
     "v_dem_v", "drive_mode", "acu_mode", "rod_force_n", "dc_current_a", "vdc_v",
-    "speed_demand_rpm",
+    "speed_demand_rpm", "supply_current_a", "supply_regulation", "spool_position",
+    "p_a_pa", "p_b_pa", "cylinder_position_mm", "valve_cmd",
 )

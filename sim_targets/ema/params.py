@@ -62,6 +62,29 @@ SCHEMA: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("simulation", "averaged_step"): (1e-7, 1e-3, True),
     ("simulation", "rms_window"): (0.0, 10.0, False),
     ("simulation", "record_interval"): (1e-5, 1.0, True),
+    ("load_servo", "valve_natural_frequency"): (1.0, 5000.0, True),
+    ("load_servo", "valve_damping"): (0.05, 5.0, True),
+    ("load_servo", "valve_rated_flow"): (0.0, 0.1, False),
+    ("load_servo", "valve_rated_drop"): (1e5, 1e8, True),
+    ("load_servo", "supply_pressure"): (1e5, 1e8, True),
+    ("load_servo", "tank_pressure"): (0.0, 1e7, True),
+    ("load_servo", "laminar_drop"): (1.0, 1e7, True),
+    ("load_servo", "piston_area"): (0.0, 1.0, False),
+    ("load_servo", "bulk_modulus"): (1e7, 1e10, True),
+    ("load_servo", "dead_volume"): (0.0, 1.0, False),
+    ("load_servo", "rod_travel_min"): (-1.0, 0.0, True),
+    ("load_servo", "rod_travel_max"): (0.0, 5.0, False),
+    ("load_servo", "internal_leakage"): (0.0, 1e-8, True),
+    ("load_servo", "moving_mass"): (0.0, 1e3, False),
+    ("load_servo", "viscous_friction"): (0.0, 1e6, True),
+    ("load_servo", "load_cell_stiffness"): (1e5, 1e11, True),
+    ("load_servo", "load_cell_damping"): (0.0, 1e7, True),
+    ("supply", "bus_capacitance"): (1e-6, 10.0, True),
+    ("supply", "cv_transconductance"): (0.01, 1e4, True),
+    ("supply", "cv_integral_time"): (1e-5, 10.0, True),
+    ("supply", "power_limit"): (1.0, 1e5, True),
+    ("supply", "current_rating"): (0.1, 1e3, True),
+    ("supply", "sink_current"): (0.0, 1e3, True),
 }
 
 
@@ -120,6 +143,9 @@ def validate(values: dict[tuple[str, str], float], source: str) -> EmaParams:
     if values["efficiency", "eta_inf"] > values["efficiency", "eta_0"]:
         raise ParameterError(f"{source}: [efficiency].eta_inf must not exceed eta_0 "
                              "(roller-screw efficiency falls with load)")
+    if values["load_servo", "tank_pressure"] >= values["load_servo", "supply_pressure"]:
+        raise ParameterError(f"{source}: [load_servo].tank_pressure must be below "
+                             "supply_pressure")
     if values["acu", "integral_limit"] <= values["electronics", "v_dem_threshold"]:
         raise ParameterError(f"{source}: [acu].integral_limit must exceed "
                              "[electronics].v_dem_threshold")
@@ -216,4 +242,38 @@ def pack(prm: EmaParams, fidelity: str) -> tuple[np.ndarray, np.ndarray]:
     p[L.P_STROKE] = stroke
     p[L.P_TAB_INV_DX] = inv_dx
     p[L.P_TAB_N] = tab.shape[0]
+    # On the bench the leg is absent: eq. 16 without J_l is what the cylinder drives.
+    p[L.P_JBENCH] = (v["motor", "rotor_inertia"] + v["transmission", "gearbox_inertia"]
+                     + v["transmission", "screw_inertia"] / tau_g**2
+                     + kx**2 * v["transmission", "nut_mass"])
+    _pack_servo(v, p)
+    if v["load_servo", "rod_travel_min"] > 0.0 or v["load_servo", "rod_travel_max"] < stroke:
+        raise ParameterError(f"{prm.source}: [load_servo] rod travel must cover the EMA "
+                             f"stroke 0..{stroke:.4f} m")
     return p, tab
+
+
+def _pack_servo(v: dict[tuple[str, str], float], p: np.ndarray) -> None:
+    """Hydraulic load servo and supply output stage."""
+    ls = {k: val for (sec, k), val in v.items() if sec == "load_servo"}
+    p[L.P_WV] = 2.0 * math.pi * ls["valve_natural_frequency"]
+    p[L.P_ZV] = ls["valve_damping"]
+    # Rated flow is quoted at a total valve drop across two metering lands.
+    p[L.P_KV] = ls["valve_rated_flow"] / math.sqrt(0.5 * ls["valve_rated_drop"])
+    p[L.P_PS], p[L.P_PT] = ls["supply_pressure"], ls["tank_pressure"]
+    p[L.P_DPLAM] = ls["laminar_drop"]
+    p[L.P_AC] = ls["piston_area"]
+    p[L.P_BETA] = ls["bulk_modulus"]
+    p[L.P_V0] = ls["dead_volume"]
+    p[L.P_YMIN], p[L.P_YMAX] = ls["rod_travel_min"], ls["rod_travel_max"]
+    p[L.P_CLEAK] = ls["internal_leakage"]
+    p[L.P_MCY] = ls["moving_mass"]
+    p[L.P_BCY] = ls["viscous_friction"]
+    p[L.P_KLC] = ls["load_cell_stiffness"]
+    p[L.P_CLC] = ls["load_cell_damping"]
+    p[L.P_CBUS] = v["supply", "bus_capacitance"]
+    p[L.P_GCV] = v["supply", "cv_transconductance"]
+    p[L.P_INV_TCV] = 1.0 / v["supply", "cv_integral_time"]
+    p[L.P_PMAX] = v["supply", "power_limit"]
+    p[L.P_IRATED] = v["supply", "current_rating"]
+    p[L.P_ISINK] = v["supply", "sink_current"]

@@ -90,6 +90,8 @@ class Plant:
         pos = self.position
         i0 = min(int(pos * p[L.P_TAB_INV_DX]), int(p[L.P_TAB_N]) - 2)
         jtot = float(self.tab[i0, L.T_JTOT])
+        if self.u[L.U_LOAD_MODE] == L.LOAD_SERVO:
+            jtot = float(p[L.P_JBENCH])  # on the bench the leg is not there
         ia, ib = x[L.S_IA], x[L.S_IB]
         e = {
             "energy_in_j": float(x[L.S_EIN]),

@@ -1,0 +1,169 @@
+"""The simulated world of the bench: EMA + hydraulic load servo + supply, one integration.
+
+:class:`SimWorld` owns a :class:`~sim_targets.ema.Plant` whose kernel integrates the EMA,
+the servo valve, the cylinder chambers, the load cell and the supply's output stage on
+the same smooth pieces of the same steps (the load-cell force is re-evaluated at every
+stage from both rods' states, so nothing is exchanged once per tick). It advances only
+when :meth:`SimWorld.tick` is called, in lockstep with the bench loop, which keeps a
+simulated run deterministic.
+
+It implements the three ports of :mod:`sim_targets.ports`; the simulation targets (the
+HP 6032A model behind our pyvisa backend, the ACU and I/O peers on the virtual CAN bus)
+talk to it only through them. Every port call takes the world's lock: a supply monitor
+thread may read while the loop ticks.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable
+
+import numpy as np
+
+from . import ports
+from .ema import EmaParams, Plant, load
+from .ema import layout as L
+
+RPM = 60.0 / (2.0 * math.pi)
+
+_CMD = {ports.ACU_CMD_HOLD: L.CMD_HOLD, ports.ACU_CMD_MOVE_DOWN: L.CMD_DOWN,
+        ports.ACU_CMD_MOVE_UP: L.CMD_UP, ports.ACU_CMD_STOP: L.CMD_STOP}
+_REG = {L.REG_OFF: ports.REG_OFF, L.REG_CV: ports.REG_CV, L.REG_CC: ports.REG_CC,
+        L.REG_PL: ports.REG_PL, L.REG_UNREG: ports.REG_UNREG}
+
+
+class SimWorld:
+    """EMA, hydraulic load servo and DC supply, advanced one bench tick at a time.
+
+    ``tick`` is the bench period [s] (a whole number of kernel steps); one record row is
+    kept per tick and is what every port reads. ``keep_history`` keeps all rows (tests,
+    what-ifs); the bench loop logs through the drivers instead.
+    """
+
+    def __init__(self, prm: EmaParams | None = None, *, fidelity: str = "switching",
+                 tick: float = 1e-3, start: str = "retracted", keep_history: bool = False):
+        self.plant = Plant(prm if prm is not None else load(), fidelity, start=start)
+        steps = tick / self.plant.h
+        if steps < 1 or abs(steps - round(steps)) > 1e-9 * steps:
+            raise ValueError(f"tick {tick:g} s must be a whole number of {fidelity} steps "
+                             f"({self.plant.h:g} s)")
+        self.tick_s = tick
+        self.plant.rec_every = round(steps)
+        p, x, u = self.plant.p, self.plant.x, self.plant.u
+        u[L.U_LOAD_MODE] = L.LOAD_SERVO
+        u[L.U_SUPPLY_MODE] = L.SUPPLY_MODEL
+        # Hydraulics at rest: both chambers at mid pressure (zero force), load cell relaxed.
+        x[L.S_P1] = x[L.S_P2] = 0.5 * (p[L.P_PS] + p[L.P_PT])
+        x[L.S_YCY] = self.plant.position
+        self._lock = threading.RLock()
+        self._hooks: list[Callable[[float], None]] = []
+        self._last = self._rest_row()
+        self._history: list[np.ndarray] | None = [] if keep_history else None
+
+    # --- time -------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Simulated time [s]."""
+        return self.plant.t
+
+    def add_tick_hook(self, hook: Callable[[float], None]) -> None:
+        self._hooks.append(hook)
+
+    def tick(self, n: int = 1) -> None:
+        """Integrate ``n`` bench ticks; after each, run the hooks (the sim targets)."""
+        for _ in range(n):
+            with self._lock:
+                rows = self.plant.advance(self.tick_s)
+                self._last = rows[-1].copy()
+                if self._history is not None:
+                    self._history.append(self._last)
+            t = self.t
+            for hook in self._hooks:
+                hook(t)
+
+    def run_for(self, seconds: float) -> None:
+        self.tick(round(seconds / self.tick_s))
+
+    def history(self) -> dict[str, np.ndarray]:
+        """Every tick's record row by name (``layout.REG_NAMES``); needs keep_history."""
+        if self._history is None:
+            raise RuntimeError("SimWorld(keep_history=True) is needed for history()")
+        rows = np.array(self._history) if self._history else np.empty((0, L.N_REC))
+        return {name: rows[:, i] for i, name in enumerate(L.REC_NAMES)}
+
+    def last(self) -> dict[str, float]:
+        """The last tick's record row by name."""
+        with self._lock:
+            return {name: float(self._last[i]) for i, name in enumerate(L.REC_NAMES)}
+
+    def _rest_row(self) -> np.ndarray:
+        row = np.zeros(L.N_REC)
+        row[L.R_X_MM] = self.plant.position * 1e3
+        row[L.R_YCY_MM] = self.plant.position * 1e3
+        row[L.R_ACU] = self.plant.x[L.S_ACU]
+        row[L.R_P1] = row[L.R_P2] = self.plant.x[L.S_P1]
+        row[L.R_REG] = L.REG_OFF
+        return row
+
+    # --- SupplyPort ---------------------------------------------------------------------
+    def program(self, vset: float, iset: float, output_on: bool) -> None:
+        with self._lock:
+            u = self.plant.u
+            u[L.U_VSET], u[L.U_ISET] = max(vset, 0.0), max(iset, 0.0)
+            u[L.U_SUPPLY_ON] = 1.0 if output_on else 0.0
+
+    def readback(self) -> ports.SupplyReadback:
+        with self._lock:
+            r = self._last
+            return ports.SupplyReadback(float(r[L.R_VDC]), float(r[L.R_ISUP]),
+                                        _REG[float(r[L.R_REG])])
+
+    # --- AcuPort ------------------------------------------------------------------------
+    def command(self, cmd: int, speed_limit_rpm: float = 0.0) -> None:
+        if cmd not in _CMD:
+            raise ValueError(f"unknown ACU command {cmd!r}; allowed {sorted(_CMD)}")
+        with self._lock:
+            self.plant.u[L.U_CMD] = _CMD[cmd]
+            self.plant.u[L.U_WLIM] = max(speed_limit_rpm, 0.0) / RPM
+
+    def feedback(self) -> ports.AcuFeedback:
+        with self._lock:
+            r = self._last
+            return ports.AcuFeedback(
+                t_s=float(r[L.R_T]), position_m=float(r[L.R_X_MM]) * 1e-3,
+                speed_rpm=float(r[L.R_SPEED_RPM]),
+                phase_current_a=(float(r[L.R_IA]), float(r[L.R_IB]), float(r[L.R_IC])),
+                phase_current_arms=float(r[L.R_IRMS]), vdc_v=float(r[L.R_VDC]),
+                idc_a=float(r[L.R_IDC]), v_dem_v=float(r[L.R_VDEM]),
+                speed_demand_rpm=float(r[L.R_WDEM_RPM]), drive_mode=int(r[L.R_DRIVE]),
+                acu_mode=int(r[L.R_ACU]))
+
+    # --- LoadServoPort ------------------------------------------------------------------
+    def set_valve(self, cmd: float) -> None:
+        if not math.isfinite(cmd):
+            raise ValueError(f"valve command must be finite, got {cmd!r}")
+        with self._lock:
+            self.plant.u[L.U_VALVE] = min(max(cmd, -1.0), 1.0)
+
+    def load_cell(self) -> float:
+        with self._lock:
+            return float(self._last[L.R_FEXT])
+
+    def lvdt(self) -> float:
+        with self._lock:
+            return float(self._last[L.R_YCY_MM]) * 1e-3
+
+    # --- accounts -----------------------------------------------------------------------
+    def energy(self) -> dict[str, float]:
+        """The plant's energy accounts plus the supply's: delivered energy, bus energy and
+        the supply-side balance residual (supply = bridge + change of bus energy)."""
+        with self._lock:
+            e = self.plant.energy()
+            x, p = self.plant.x, self.plant.p
+            e["supply_j"] = float(x[L.S_ESUP])
+            e["bus_j"] = 0.5 * float(p[L.P_CBUS]) * float(x[L.S_VBUS]) ** 2
+            res = e["supply_j"] - e["energy_in_j"] - e["bus_j"]
+            e["supply_balance_residual_j"] = res
+            e["supply_balance_error"] = abs(res) / max(abs(e["supply_j"]), 1e-12)
+            return e
