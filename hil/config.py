@@ -1,0 +1,208 @@
+"""Bench configuration: which backend and address each device has.
+
+A bench file is TOML with one table per device. Every key is optional: a missing file,
+section or key takes the all-simulation default, so ``hil run`` needs no file on a laptop
+or in CI. A device is simulated exactly when its transport is: ``[supply] backend = "sim"``
+(our pyvisa backend with the HP 6032A model), a CAN ``interface = "virtual"`` (a
+python-can virtual bus with the simulated peer on it). Mixed benches (real supply,
+simulated ACU...) are not supported: the simulated devices share one simulated world,
+which cannot be coupled to real hardware. A bad file is refused with the file, the key
+and the reason, before any device is opened.
+
+Example (a real bench)::
+
+    [supply]
+    backend = "visa"
+    address = "GPIB0::5::INSTR"
+    visa_library = ""          # "" = the system VISA (NI-VISA, Keysight), "@py" = pyvisa-py
+    v_min = 13.0               # the bench envelope: the plan's 14-32.2 V band plus margin
+    v_max = 34.0
+
+    [acu]
+    interface = "socketcan"
+    channel = "can0"
+
+    [load_servo]
+    interface = "socketcan"
+    channel = "can1"
+    load_cell_n_per_mv_v = 5000.0
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A bench file is unreadable or a key is unknown, of the wrong type or out of range."""
+
+
+# A key's rule: (type, low, high) for numbers, a tuple of allowed strings, or str.
+Rule = tuple[type, float, float] | tuple[str, ...] | type
+
+CAN_INTERFACES = ("virtual", "socketcan", "pcan", "kvaser", "vector", "ixxat", "slcan",
+                  "nican", "neovi", "gs_usb", "canalystii", "systec", "usb2can", "udp_multicast")
+
+
+@dataclass(frozen=True)
+class SupplyConfig:
+    backend: str = "sim"  # "sim" (our pyvisa backend) | "visa" (a real instrument)
+    address: str = "GPIB0::5::INSTR"
+    visa_library: str = ""  # pyvisa library spec for backend "visa"
+    timeout_ms: float = 2000.0  # GPIB transaction timeout [ms]
+    v_min: float = 0.0  # bench envelope [V]: setpoints outside are refused before sending
+    v_max: float = 34.0
+    i_max: float = 50.0  # [A]
+    ov_level: float = 36.0  # front-panel OV trip of the simulated unit [V] (sim only)
+    monitor_period: float = 0.1  # supply monitor poll period [s]
+
+    RULES = {"backend": ("sim", "visa"), "address": str, "visa_library": str,
+             "timeout_ms": (float, 10.0, 60000.0), "v_min": (float, 0.0, 60.0),
+             "v_max": (float, 0.0, 60.0), "i_max": (float, 0.0, 50.0),
+             "ov_level": (float, 0.0, 64.0), "monitor_period": (float, 0.01, 10.0)}
+
+    @property
+    def simulated(self) -> bool:
+        return self.backend == "sim"
+
+
+@dataclass(frozen=True)
+class CanDeviceConfig:
+    interface: str = "virtual"
+    channel: str = ""
+    bitrate: int = 1_000_000
+    feedback_timeout: float = 0.05  # silence beyond this is reported [s]
+
+    RULES = {"interface": CAN_INTERFACES, "channel": str,
+             "bitrate": (int, 10_000, 8_000_000), "feedback_timeout": (float, 0.002, 10.0)}
+
+    @property
+    def simulated(self) -> bool:
+        return self.interface == "virtual"
+
+
+@dataclass(frozen=True)
+class LoadServoConfig(CanDeviceConfig):
+    # Calibration of the CAN analog I/O module's channels (see drivers/load_servo.py).
+    load_cell_n_per_mv_v: float = 5000.0  # load cell: N per mV/V of bridge output
+    load_cell_offset_n: float = 0.0
+    lvdt_m_per_v: float = 0.03  # LVDT: m per volt of demodulated output
+    lvdt_offset_m: float = 0.0
+    valve_full_scale_v: float = 10.0  # valve amplifier input at 100 % spool command [V]
+
+    RULES = {**CanDeviceConfig.RULES,
+             "load_cell_n_per_mv_v": (float, 1.0, 1e6), "load_cell_offset_n": (float, -1e5, 1e5),
+             "lvdt_m_per_v": (float, 1e-5, 10.0), "lvdt_offset_m": (float, -10.0, 10.0),
+             "valve_full_scale_v": (float, 0.1, 10.0)}
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    fidelity: str = "switching"  # plant fidelity of the simulated world
+    params: str = ""  # plant parameter file ("" = the shipped sim_targets/ema/params.toml)
+
+    RULES = {"fidelity": ("switching", "averaged"), "params": str}
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    supply: SupplyConfig = field(default_factory=SupplyConfig)
+    acu: CanDeviceConfig = field(default_factory=lambda: CanDeviceConfig(channel="hil-acu"))
+    load_servo: LoadServoConfig = field(
+        default_factory=lambda: LoadServoConfig(channel="hil-load-io"))
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    source: str = "(built-in all-simulation default)"
+
+    @property
+    def simulated(self) -> bool:
+        """True when every device is simulated (then one SimWorld stands behind them)."""
+        return self.supply.simulated and self.acu.simulated and self.load_servo.simulated
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain data for log metadata."""
+        out: dict[str, Any] = {"source": self.source}
+        for sec in ("supply", "acu", "load_servo", "simulation"):
+            obj = getattr(self, sec)
+            out[sec] = {f.name: getattr(obj, f.name) for f in fields(obj)}
+        return out
+
+
+def _check(path: str, sec: str, key: str, value: Any, rule: Rule) -> Any:
+    where = f"{path}: [{sec}].{key}"
+    if rule is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} must be a string, got {value!r}")
+        return value
+    if isinstance(rule, tuple) and rule and isinstance(rule[0], str):
+        if value not in rule:
+            raise ConfigError(f"{where} = {value!r} is not allowed; choose one of "
+                              f"{', '.join(map(repr, rule))}")
+        return value
+    typ, lo, hi = rule  # type: ignore[misc]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} must be a number, got {value!r}")
+    if typ is int and not float(value).is_integer():
+        raise ConfigError(f"{where} must be a whole number, got {value!r}")
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise ConfigError(f"{where} = {value!r} is out of range; allowed {lo:g}..{hi:g}")
+    return typ(value)
+
+
+def _section(path: str, sec: str, table: Any, default: Any) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{path}: [{sec}] must be a table, got {table!r}")
+    rules = type(default).RULES
+    changes = {}
+    for key, value in table.items():
+        if key not in rules:
+            raise ConfigError(f"{path}: unknown key [{sec}].{key}; known keys: "
+                              f"{', '.join(rules)}")
+        changes[key] = _check(path, sec, key, value, rules[key])
+    return replace(default, **changes)
+
+
+def load_bench(path: str | Path | None) -> BenchConfig:
+    """Read and validate a bench file; ``None`` gives the all-simulation default."""
+    base = BenchConfig()
+    if path is None:
+        return base
+    p = str(path)
+    try:
+        doc = tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: bench configuration file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: cannot read the bench configuration: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    sections = {"supply": base.supply, "acu": base.acu, "load_servo": base.load_servo,
+                "simulation": base.simulation}
+    out = {}
+    for sec, table in doc.items():
+        if sec not in sections:
+            raise ConfigError(f"{p}: unknown section [{sec}]; known sections: "
+                              f"{', '.join(sections)}")
+        out[sec] = _section(p, sec, table, sections[sec])
+    cfg = replace(base, **out, source=p)
+    s = cfg.supply
+    if s.v_min >= s.v_max:
+        raise ConfigError(f"{p}: [supply].v_min ({s.v_min:g} V) must be below v_max "
+                          f"({s.v_max:g} V)")
+    sims = {"supply": cfg.supply.simulated, "acu": cfg.acu.simulated,
+            "load_servo": cfg.load_servo.simulated}
+    if len(set(sims.values())) > 1:
+        real = [k for k, v in sims.items() if not v]
+        sim = [k for k, v in sims.items() if v]
+        raise ConfigError(f"{p}: mixed bench: {', '.join(real)} real but {', '.join(sim)} "
+                          "simulated; the simulated devices share one simulated world and "
+                          "cannot be coupled to real hardware. Configure all devices real "
+                          "or all simulated.")
+    if cfg.simulated and cfg.acu.channel == cfg.load_servo.channel:
+        # Two sim peers on one virtual channel would each see the other's frames.
+        raise ConfigError(f"{p}: [acu].channel and [load_servo].channel must differ in "
+                          "simulation")
+    return cfg
