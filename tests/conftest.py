@@ -13,6 +13,10 @@ def pytest_addoption(parser):
     # Twin tests against real devices arrive with the drivers (issue 3); the option is
     # declared here so that the whole suite shares one way to name a device.
     parser.addoption("--hw-gpib", default=None, help="VISA address of a real HP 6032A")
+    parser.addoption("--hw-can", default=None, metavar="INTERFACE:CHANNEL",
+                     help="CAN bus of a real ACU, e.g. socketcan:can0")
+    parser.addoption("--hw-load-can", default=None, metavar="INTERFACE:CHANNEL",
+                     help="CAN bus of the real load-servo I/O module, e.g. socketcan:can1")
 
 
 @pytest.fixture(scope="session")

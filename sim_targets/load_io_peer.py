@@ -1,0 +1,123 @@
+"""The load servo's CAN analog I/O module in simulation: a peer on a python-can virtual bus.
+
+Each tick (a tick hook of the :class:`~sim_targets.ports.LoadServoPort`) it applies the
+bench's AO frames to the servo valve (``port.set_valve(volts / valve_rated_v)``), samples
+the load cell and the LVDT and sends IO_AI; IO_STATUS goes out every 100 ms of simulated
+time (cycle times from ``drivers/load_io.dbc``).
+
+The sensors and the module's converters are modelled, not just the frames: force and
+position become mV/V and volts through the sensors' transfer (by default exactly the
+calibration the bench driver assumes), then 16-bit codes. Quantisation: a code is the
+nearest integer of value / LSB, clipped to +-32767 (the overrange flag records a clip);
+LSB 0.1 uV/V on the load cell (0.5 N with the default 5 kN per mV/V) and 10/32767 V on
+the LVDT (0.305 mV, 9.2 um with the default 30 mm/V).
+"""
+
+from __future__ import annotations
+
+import can
+from cantools.database import DecodeError
+from cantools.database.can import Database, Message
+
+from drivers.can_bus import Cyclic, cycle_s, load_dbc
+from drivers.load_servo import LoadIoConfig
+
+from .ports import LoadServoPort
+
+CODE_MAX = 32767  # +-full scale; -32768 is never produced
+
+
+class SimLoadIo:
+    """I/O module peer: ``port`` is the hydraulic load servo.
+
+    ``sensors``: the true transfer of load cell and LVDT (gains and offsets of a
+    :class:`~drivers.load_servo.LoadIoConfig`); pass a different one than the bench's to
+    simulate a miscalibration. ``valve_rated_v`` [V]: amplifier input for rated spool
+    travel. ``silent = True`` turns the transmitter off (AO frames are still applied);
+    ``module_ok = False`` reports a module fault in IO_STATUS.
+    """
+
+    def __init__(self, bus: can.BusABC, port: LoadServoPort, *, db: Database | None = None,
+                 sensors: LoadIoConfig | None = None, valve_rated_v: float = 10.0):
+        self._bus = bus
+        self._port = port
+        db = db if db is not None else load_dbc("load_io.dbc")
+        self.sensors = sensors if sensors is not None else LoadIoConfig()
+        self.valve_rated_v = valve_rated_v
+        self.silent = False
+        self.closed = False
+        self.module_ok = True
+
+        self._ao = db.get_message_by_name("BENCH_IO_AO")
+        self._ai = db.get_message_by_name("IO_AI")
+        self._status = db.get_message_by_name("IO_STATUS")
+        self._ao_lsb = self._ao.get_signal_by_name("ao0_valve").scale
+        self._lsb = (self._ai.get_signal_by_name("ai0_load_cell").scale,
+                     self._ai.get_signal_by_name("ai1_lvdt").scale)
+        self._ai_cycle = Cyclic(cycle_s(self._ai))
+        self._status_cycle = Cyclic(cycle_s(self._status))
+
+        self.ao_code = 0  # the AO register: last code received
+        self._overrange = [False, False]  # clipped on any sample since the last IO_STATUS
+        self._ai_counter = 0
+        self._status_counter = 0
+        self.rx_errors = 0
+        port.add_tick_hook(self.service)
+
+    def service(self, t: float) -> None:
+        """One tick at simulated time ``t`` [s]."""
+        if self.closed:
+            return
+        while (frame := self._bus.recv(timeout=0)) is not None:
+            self._receive(frame)
+        codes = self._sample()
+        if self._ai_cycle.due(t) and not self.silent:
+            self._send(self._ai, {"ai0_load_cell": codes[0], "ai1_lvdt": codes[1],
+                                  "counter": self._ai_counter})
+            self._ai_counter = (self._ai_counter + 1) % 256
+        if self._status_cycle.due(t) and not self.silent:
+            self._send(self._status, {
+                "module_ok": int(self.module_ok),
+                "ao_saturated": int(abs(self.ao_code) >= CODE_MAX),
+                "ai0_overrange": int(self._overrange[0]),
+                "ai1_overrange": int(self._overrange[1]),
+                "counter": self._status_counter,
+            })
+            self._status_counter = (self._status_counter + 1) % 16
+            self._overrange = [False, False]
+
+    def close(self) -> None:
+        """Leave the bus. Later ticks do nothing: a port cannot remove a tick hook."""
+        self.closed = True
+        self._bus.shutdown()
+
+    def _sample(self) -> tuple[int, int]:
+        """Sample both inputs now: (load-cell code, LVDT code), noting any clip."""
+        s = self.sensors
+        mv_v = (self._port.load_cell() - s.load_cell_offset_n) / s.load_cell_n_per_mv_v
+        volts = (self._port.lvdt() - s.lvdt_offset_m) / s.lvdt_m_per_v
+        codes = []
+        for ch, (value, lsb) in enumerate(zip((mv_v, volts), self._lsb, strict=True)):
+            code = round(value / lsb)
+            if abs(code) > CODE_MAX:
+                code = CODE_MAX if code > 0 else -CODE_MAX
+                self._overrange[ch] = True
+            codes.append(code)
+        return codes[0], codes[1]
+
+    def _receive(self, frame: can.Message) -> None:
+        if (frame.arbitration_id != self._ao.frame_id or frame.is_extended_id
+                or frame.is_error_frame or frame.is_remote_frame):
+            return
+        try:
+            code = self._ao.decode(frame.data, scaling=False)["ao0_valve"]
+        except DecodeError:
+            self.rx_errors += 1
+            return
+        self.ao_code = max(-CODE_MAX, min(CODE_MAX, int(code)))  # the DAC's own range
+        volts = self.ao_code * self._ao_lsb
+        self._port.set_valve(max(-1.0, min(1.0, volts / self.valve_rated_v)))
+
+    def _send(self, msg: Message, codes: dict[str, int]) -> None:
+        self._bus.send(can.Message(arbitration_id=msg.frame_id, is_extended_id=False,
+                                   data=msg.encode(codes, scaling=False)))
