@@ -1,7 +1,9 @@
 """``hil``: the bench operator's command line.
 
 Exit codes a script can trust: 0 success; 1 the run finished but failed (e.g. the stroke
-did not complete); 2 usage error (bad option); 3 bad input file or value (parameters).
+did not complete, a device check failed); 2 usage error (bad option); 3 bad input file or
+value (parameters, bench file, a refused setpoint); 4 a device did not answer or reported
+an error.
 """
 
 from __future__ import annotations
@@ -15,7 +17,9 @@ from rich.table import Table
 
 from . import __version__
 
-EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INPUT = 0, 1, 2, 3
+EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INPUT, EXIT_DEVICE = 0, 1, 2, 3, 4
+EXIT_CODES = ("Exit codes: 0 ok, 1 run or check failed, 2 usage error, 3 bad input "
+              "(file, value, refused setpoint), 4 device error (timeout, error reply).")
 
 NZ_RANGE = (0.0, 10.0)
 VDC_RANGE = (0.0, 60.0)  # the HP 6032A's output range
@@ -23,6 +27,10 @@ VDC_RANGE = (0.0, 60.0)  # the HP 6032A's output range
 
 class InputError(Exception):
     """A user mistake: reported as one paragraph, no traceback, exit code 3."""
+
+
+class DeviceError(Exception):
+    """A device did not answer or reported an error: one paragraph, exit code 4."""
 
 
 def _bounded(name: str, lo: float, hi: float, unit: str):
@@ -47,8 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Examples:\n"
                "  hil simulate --nz 1 --vdc 28 --direction extend\n"
                "  hil simulate --nz 3.5 --vdc 20.5 --direction extend --json\n"
-               "  hil bench plant\n"
-               "Exit codes: 0 ok, 1 run failed, 2 usage error, 3 bad input.",
+               "  hil doctor\n"
+               "  hil supply set --voltage 28 --current 30 --output on\n"
+               "  hil bench plant\n" + EXIT_CODES,
         formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--version", action="version", version=f"hil {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
@@ -81,6 +90,50 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--csv", metavar="FILE", help="also write the 1 kHz trace as CSV")
     sim.add_argument("--json", action="store_true", help="print one JSON object instead")
     sim.set_defaults(func=cmd_simulate)
+
+    bench_help = ("bench configuration TOML (default: all devices simulated; see "
+                  "benches/sim.toml and benches/example-real.toml)")
+    doc = sub.add_parser(
+        "doctor", help="check every device of the bench before a run",
+        description="Talk to every device through the driver a run uses, without "
+                    "energising anything: the supply answers ID?, STS?, ERR? and its "
+                    "readbacks; the ACU sends its 100 ms status (heartbeat) and its "
+                    "feedback streams at their DBC rates (>= 80 %% is ok); the load-servo "
+                    "I/O module sends its inputs and status. Prints one row per device.",
+        epilog="With --json: {\"devices\": [{\"name\", \"backend\", \"ok\", \"detail\"}]}. "
+               "Exit code 0 only if every device is ok, 1 otherwise, 3 for a bad bench "
+               "file.", formatter_class=argparse.RawDescriptionHelpFormatter)
+    doc.add_argument("--bench", metavar="TOML", help=bench_help)
+    doc.add_argument("--json", action="store_true", help="print one JSON object instead")
+    doc.set_defaults(func=cmd_doctor)
+
+    sup = sub.add_parser(
+        "supply", help="manual HP 6032A control through the run's driver and limits",
+        description="Read or set the EMA supply by hand, through the same driver and the "
+                    "same limits as a run: setpoints outside 0-60 V / 0-50 A or outside "
+                    "the bench envelope ([supply] v_min/v_max/i_max) are refused before "
+                    "anything is sent; beyond 1 kW is legal (the unit power-limits) and "
+                    "warned about. In simulation each command opens a fresh simulated "
+                    "bench, so settings do not persist between commands.",
+        epilog=EXIT_CODES, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ssub = sup.add_subparsers(dest="supply", metavar="ACTION", required=True)
+    st = ssub.add_parser("status", help="setpoints, readbacks, status flags, soft limits",
+                         description="Query VSET?, ISET?, VOUT?, IOUT?, STS?, VMAX?, "
+                                     "IMAX?, ERR? and ID?.")
+    st.add_argument("--bench", metavar="TOML", help=bench_help)
+    st.add_argument("--json", action="store_true", help="print one JSON object instead")
+    st.set_defaults(func=cmd_supply_status)
+    ss = ssub.add_parser(
+        "set", help="set voltage, current limit and/or the output relay",
+        description="Send ISET, then VSET, then OUT (so the current limit is in place "
+                    "before the voltage rises), then print the status as `status` does.",
+        epilog="Example: hil supply set --voltage 28 --current 30 --output on")
+    ss.add_argument("--voltage", type=float, metavar="V", help="VSET [V]")
+    ss.add_argument("--current", type=float, metavar="A", help="ISET, the current limit [A]")
+    ss.add_argument("--output", choices=("on", "off"), help="output relay")
+    ss.add_argument("--bench", metavar="TOML", help=bench_help)
+    ss.add_argument("--json", action="store_true", help="print one JSON object instead")
+    ss.set_defaults(func=cmd_supply_set)
 
     bench = sub.add_parser("bench", help="benchmarks (print their figures)",
                            description="Benchmarks. Figures are compared as ratios within "
@@ -175,6 +228,116 @@ def cmd_bench_plant(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _open(args: argparse.Namespace, devices: tuple[str, ...]):
+    """Open the configured bench's ``devices``; bad files and dead devices become clear
+    one-paragraph errors."""
+    from drivers.can_bus import CanConfigError
+    from drivers.hp6032a import SupplyError
+
+    from .config import ConfigError, load_bench
+    from .devices import open_bench
+
+    try:
+        cfg = load_bench(args.bench)
+    except ConfigError as exc:
+        raise InputError(str(exc)) from None
+    try:
+        return open_bench(cfg, devices, start_monitor=False)
+    except (SupplyError, CanConfigError, OSError) as exc:
+        raise DeviceError(str(exc)) from None
+    except Exception as exc:  # the VISA layer raises its own types (e.g. no library)
+        raise DeviceError(f"cannot open the bench from {cfg.source}: {exc}") from None
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from .doctor import check_bench
+
+    with _open(args, ("supply", "acu", "load_servo")) as bench:
+        checks = check_bench(bench)
+    ok = all(c.ok for c in checks)
+    if args.json:
+        print(json.dumps({"devices": [c.as_dict() for c in checks], "ok": ok}))
+    else:
+        t = Table(title=f"bench check ({bench.config.source})")
+        for col in ("device", "backend", "ok", "detail"):
+            t.add_column(col, overflow="fold")
+        for c in checks:
+            t.add_row(c.name, c.backend, "[green]ok[/]" if c.ok else "[red]FAIL[/]", c.detail)
+        Console().print(t)
+    return EXIT_OK if ok else EXIT_FAIL
+
+
+def _supply_report(bench) -> dict:
+    psu = bench.supply
+    sts = psu.status()
+    vmax, imax = psu.soft_limits()
+    return {"id": psu.identify(), "simulated": bench.simulated,
+            "voltage_set_v": psu.voltage_setpoint(), "current_set_a": psu.current_setpoint(),
+            "voltage_v": psu.measure_voltage(), "current_a": psu.measure_current(),
+            "status": int(sts), "flags": [f.name for f in type(sts) if f in sts],
+            "soft_limit_v": vmax, "soft_limit_a": imax, "error": psu.error()}
+
+
+def _print_supply(rep: dict) -> None:
+    t = Table(title=f"{rep['id']}" + (" (simulated)" if rep["simulated"] else ""))
+    t.add_column("reading")
+    t.add_column("value", justify="right")
+    flags = ", ".join(rep["flags"]) or "none (output off)"
+    for k, v in (("VSET / ISET", f"{rep['voltage_set_v']:.3f} V / {rep['current_set_a']:.3f} A"),
+                 ("VOUT / IOUT", f"{rep['voltage_v']:.3f} V / {rep['current_a']:.3f} A"),
+                 ("status", f"{flags} ({rep['status']})"),
+                 ("soft limits", f"{rep['soft_limit_v']:.3f} V / {rep['soft_limit_a']:.3f} A"),
+                 ("error register", str(rep["error"]))):
+        t.add_row(k, v)
+    Console().print(t)
+
+
+def _supply_command(args: argparse.Namespace, action) -> int:
+    import warnings
+
+    from drivers.hp6032a import PowerEnvelopeWarning, SetpointRefused, SupplyError
+
+    with _open(args, ("supply",)) as bench:
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", PowerEnvelopeWarning)
+                action(bench)
+            for w in caught:
+                print(f"hil supply: warning: {w.message}", file=sys.stderr)
+            rep = _supply_report(bench)
+        except SetpointRefused as exc:
+            raise InputError(str(exc)) from None
+        except SupplyError as exc:
+            raise DeviceError(str(exc)) from None
+    if args.json:
+        print(json.dumps(rep))
+    else:
+        _print_supply(rep)
+    return EXIT_OK
+
+
+def cmd_supply_status(args: argparse.Namespace) -> int:
+    return _supply_command(args, lambda bench: None)
+
+
+def cmd_supply_set(args: argparse.Namespace) -> int:
+    if args.voltage is None and args.current is None and args.output is None:
+        raise InputError("nothing to set: give --voltage, --current and/or --output")
+
+    def act(bench) -> None:
+        psu = bench.supply
+        if args.current is not None:
+            psu.set_current(args.current)
+        if args.voltage is not None:
+            psu.set_voltage(args.voltage)
+        if args.output is not None:
+            psu.output(args.output == "on")
+        if bench.simulated:
+            bench.wait(0.2)  # let the simulated output settle before it is read back
+
+    return _supply_command(args, act)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
@@ -186,6 +349,9 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"hil {args.command}: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except DeviceError as exc:
+        print(f"hil {args.command}: device error: {exc}", file=sys.stderr)
+        return EXIT_DEVICE
     except KeyboardInterrupt:
         print(f"hil {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -1,0 +1,138 @@
+"""The drivers driving the simulated world end to end, through the real transports.
+
+pyvisa (with our VISA library backend) carries the GPIB strings to the HP 6032A model,
+python-can virtual buses carry the ACU's and the I/O module's frames to their peers, and
+all of them act on one SimWorld advanced in lockstep by Bench.step().
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from drivers.acu import AcuCmd, AcuFeedbackTimeout, AcuMode
+from drivers.hp6032a import Status
+from hil.cli import main
+from hil.config import load_bench
+from hil.devices import open_bench
+from hil.doctor import check_bench
+
+
+@pytest.fixture
+def bench():
+    with open_bench(load_bench(None)) as b:
+        yield b
+
+
+def test_set_28v_move_through_can_and_iout_rises_while_the_motor_accelerates(bench):
+    psu = bench.supply
+    psu.set_current(30.0)
+    psu.set_voltage(28.0)
+    psu.output(True)
+    bench.wait(0.1)
+    assert Status.CV in psu.status()
+    assert psu.measure_voltage() == pytest.approx(28.0, abs=0.05)
+    i_rest = psu.measure_current()
+    # Valve closed: the cylinder's compression loads the rod more and more as it moves.
+    bench.acu.command(AcuCmd.MOVE_DOWN)
+    iout, speed = [], []
+    for _ in range(5):
+        bench.wait(0.04)
+        iout.append(psu.measure_current())  # IOUT? over GPIB
+        speed.append(-bench.acu.feedback().speed_rpm)  # ACU_MOTION over CAN
+    assert bench.acu.feedback().acu_mode == AcuMode.MOVE_DOWN
+    assert abs(i_rest) < 0.05
+    assert np.all(np.diff(speed) > 0.0), speed  # accelerating on the demand ramp
+    assert np.all(np.diff(iout) > 0.0), iout  # and drawing more and more from the supply
+    assert iout[-1] > 1.0
+    # The same current seen from both sides: the supply's IOUT and the ACU's DC bus.
+    assert iout[-1] == pytest.approx(bench.acu.feedback().idc_a, rel=0.15)
+    # The rod moves and the LVDT (through the I/O module) follows it.
+    s = bench.load.read()
+    assert bench.acu.feedback().position_m > 0.5e-3
+    assert s.position_m == pytest.approx(bench.acu.feedback().position_m, abs=0.5e-3)
+
+
+def test_safe_unloads_stops_and_switches_the_supply_off(bench):
+    psu = bench.supply
+    psu.set_current(30.0)
+    psu.set_voltage(28.0)
+    psu.output(True)
+    bench.load.set_valve(0.03)
+    bench.acu.command(AcuCmd.MOVE_DOWN)
+    bench.wait(0.5)
+    assert bench.acu.feedback().speed_rpm < -500.0
+    assert bench.safe() == []
+    bench.wait(0.1)
+    assert not psu.status() & (Status.CV | Status.CC)
+    assert bench.acu.feedback().acu_mode == AcuMode.HALTED
+    assert bench.load.read().valve_cmd == 0.0
+    assert bench.world.last()["valve_cmd"] == 0.0
+
+
+def test_doctor_passes_on_the_simulated_bench(bench):
+    checks = check_bench(bench)
+    assert [c.name for c in checks] == ["supply", "acu", "load_servo"]
+    assert all(c.ok for c in checks), checks
+    assert "ACU_MOTION 1000 Hz" in checks[1].detail
+
+
+def test_doctor_reports_a_silent_acu(bench):
+    bench.sim_targets["acu"].silent = True
+    acu = next(c for c in check_bench(bench) if c.name == "acu")
+    assert not acu.ok
+    assert "no heartbeat" in acu.detail
+
+
+def test_can_feedback_silence_is_detected_within_its_timeout(bench):
+    bench.wait(0.2)
+    bench.acu.check_feedback()  # talking: no exception
+    bench.sim_targets["acu"].silent = True
+    t_mute = bench.clock()
+    with pytest.raises(AcuFeedbackTimeout) as exc:
+        while True:
+            bench.step()
+            bench.acu.check_feedback()
+    # Reported one tick after the first message's silence passed its own timeout (the
+    # 10 ms ACU_POWER may be first: its last frame can predate the mute by 9 ms).
+    e = exc.value
+    assert e.timeout_s < e.silent_s <= e.timeout_s + 1e-3 + 1e-9
+    assert bench.clock() - t_mute <= bench.config.acu.feedback_timeout + 1e-3 + 1e-9
+
+
+def test_doctor_cli_json_and_exit_code(capsys):
+    assert main(["doctor", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [d["name"] for d in out["devices"]] == ["supply", "acu", "load_servo"]
+    assert set(out["devices"][0]) >= {"name", "backend", "ok", "detail"}
+
+
+def test_supply_cli_refuses_outside_the_bench_envelope(tmp_path, capsys):
+    bench_file = tmp_path / "bench.toml"
+    bench_file.write_text("[supply]\nv_min = 13.0\nv_max = 34.0\ni_max = 40.0\n")
+    assert main(["supply", "set", "--voltage", "36", "--bench", str(bench_file)]) == 3
+    err = capsys.readouterr().err
+    assert "36" in err and "34" in err and "nothing was sent" in err
+    assert main(["supply", "set", "--current", "45", "--bench", str(bench_file)]) == 3
+    assert main(["supply", "set", "--voltage", "61"]) == 3  # beyond the 60 V rating
+    assert main(["supply", "set"]) == 3  # nothing to set
+
+
+def test_supply_cli_sets_and_reads_back_through_the_driver(capsys):
+    assert main(["supply", "set", "--voltage", "28", "--current", "20", "--output", "on",
+                 "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["voltage_set_v"] == 28.0 and rep["current_set_a"] == 20.0
+    assert rep["voltage_v"] == pytest.approx(28.0, abs=0.05)
+    assert rep["flags"] == ["CV"] and rep["error"] == 0
+    assert main(["supply", "set", "--voltage", "30", "--current", "40"]) == 0  # 1.2 kW
+    assert "power-limit" in capsys.readouterr().err
+
+
+def test_bad_bench_file_is_an_input_error(tmp_path, capsys):
+    bad = tmp_path / "bench.toml"
+    bad.write_text("[acu]\ninterface = 'nope'\n")
+    assert main(["doctor", "--bench", str(bad)]) == 3
+    assert str(bad) in capsys.readouterr().err
