@@ -37,6 +37,7 @@ class IoStatus(IntFlag):
     AO_SATURATED = 0x02
     AI0_OVERRANGE = 0x04
     AI1_OVERRANGE = 0x08
+    BYPASS_OPEN = 0x10
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,7 @@ class LoadIoBackend(Protocol):
     timeouts_s: dict[str, float]  # per input message
     received: dict[str, int]  # frames of each input message since opening
 
-    def write_valve_volts(self, volts: float) -> None: ...
+    def write_valve_volts(self, volts: float, bypass: bool = False) -> None: ...
     def poll(self, now: float) -> None: ...
     def ai(self) -> AiReading | None: ...
     def status(self) -> tuple[float, IoStatus] | None: ...
@@ -136,9 +137,10 @@ class CanIoModule:
         self.received = {"IO_AI": 0, "IO_STATUS": 0}  # frames since opening
         self.rx_errors = 0
 
-    def write_valve_volts(self, volts: float) -> None:
+    def write_valve_volts(self, volts: float, bypass: bool = False) -> None:
         lo, hi = self.ao_range_v
-        data = self._ao.encode({"ao0_valve": min(max(volts, lo), hi), "counter": self._counter})
+        data = self._ao.encode({"ao0_valve": min(max(volts, lo), hi), "counter": self._counter,
+                                "do0_bypass": int(bypass)})
         self._counter = (self._counter + 1) % 16
         self._bus.send(can.Message(arbitration_id=self._ao.frame_id, data=data,
                                    is_extended_id=False))
@@ -192,8 +194,11 @@ BACKENDS: dict[str, Callable[[LoadIoConfig], LoadIoBackend]] = {
 
 class LoadServoIO:
     """The load servo's I/O as the bench loop sees it. Call :meth:`service` once per tick:
-    it polls the inputs and sends the valve command (every tick: the module's AO frame
-    is cyclic at 1 ms)."""
+    it polls the inputs and sends the valve command and the bypass output (every tick:
+    the module's AO frame is cyclic at 1 ms).
+
+    The bypass valve starts open: a bench comes up unloaded, and a run closes the bypass
+    only once its force loop is in control (:meth:`set_bypass`)."""
 
     def __init__(self, cfg: LoadIoConfig | None = None, *,
                  clock: Callable[[], float] = time.monotonic,
@@ -205,6 +210,7 @@ class LoadServoIO:
         self._t0 = clock()
         self._cmd = 0.0
         self.valve_saturated = False
+        self.bypass_open = True
         self._closed = False
 
     def set_valve(self, cmd: float) -> float:
@@ -217,16 +223,24 @@ class LoadServoIO:
         self.valve_saturated = self._cmd != cmd
         return self._cmd
 
+    def set_bypass(self, open_: bool) -> None:
+        """Open (unloaded) or close (the cylinder can push) the bypass valve; sent by the
+        next :meth:`service`."""
+        self.bypass_open = bool(open_)
+
     def safe(self) -> None:
-        """Unload: valve command 0, sent at once."""
+        """Unload: valve command 0 and bypass open, sent at once. With a closed-centre
+        valve at 0 alone the cylinder would *hold* the rod, not release it."""
         self._cmd = 0.0
         self.valve_saturated = False
-        self._io.write_valve_volts(0.0)
+        self.bypass_open = True
+        self._io.write_valve_volts(0.0, bypass=True)
 
     def service(self) -> None:
         """Poll the inputs and send the valve command. Never blocks."""
         self._io.poll(self._clock())
-        self._io.write_valve_volts(self._cmd * self.cfg.valve_full_scale_v)
+        self._io.write_valve_volts(self._cmd * self.cfg.valve_full_scale_v,
+                                   bypass=self.bypass_open)
 
     def read(self) -> LoadSample:
         """The latest inputs, calibrated; raises :class:`LoadIoTimeout` if IO_AI has

@@ -47,6 +47,9 @@ class SimLoadIo:
         self.silent = False
         self.closed = False
         self.module_ok = True
+        # The bypass valve is wired fail-safe: open until the bench closes it.
+        self.bypass_open = True
+        port.set_bypass(True)
 
         self._ao = db.get_message_by_name("BENCH_IO_AO")
         self._ai = db.get_message_by_name("IO_AI")
@@ -81,6 +84,7 @@ class SimLoadIo:
                 "ao_saturated": int(abs(self.ao_code) >= CODE_MAX),
                 "ai0_overrange": int(self._overrange[0]),
                 "ai1_overrange": int(self._overrange[1]),
+                "bypass_open": int(self.bypass_open),
                 "counter": self._status_counter,
             })
             self._status_counter = (self._status_counter + 1) % 16
@@ -110,13 +114,15 @@ class SimLoadIo:
                 or frame.is_error_frame or frame.is_remote_frame):
             return
         try:
-            code = self._ao.decode(frame.data, scaling=False)["ao0_valve"]
+            sig = self._ao.decode(frame.data, scaling=False)
         except DecodeError:
             self.rx_errors += 1
             return
-        self.ao_code = max(-CODE_MAX, min(CODE_MAX, int(code)))  # the DAC's own range
+        self.ao_code = max(-CODE_MAX, min(CODE_MAX, int(sig["ao0_valve"])))  # DAC range
         volts = self.ao_code * self._ao_lsb
         self._port.set_valve(max(-1.0, min(1.0, volts / self.valve_rated_v)))
+        self.bypass_open = bool(sig["do0_bypass"])
+        self._port.set_bypass(self.bypass_open)
 
     def _send(self, msg: Message, codes: dict[str, int]) -> None:
         self._bus.send(can.Message(arbitration_id=msg.frame_id, is_extended_id=False,

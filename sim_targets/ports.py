@@ -105,6 +105,10 @@ class LoadServoPort(SimClock, Protocol):
         """Servo-valve command, normalised to [-1, 1] of rated spool travel; + drives
         the cylinder in the extension direction (pulls the EMA rod out)."""
 
+    def set_bypass(self, open_: bool) -> None:
+        """The cross-port bypass valve: open connects the two chambers, so the cylinder
+        can neither hold nor push (the servo's unloaded, safe state)."""
+
     def load_cell(self) -> float:
         """Load-cell force [N], + tensile on the EMA rod (the paper's sign)."""
 

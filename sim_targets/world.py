@@ -146,6 +146,10 @@ class SimWorld:
         with self._lock:
             self.plant.u[L.U_VALVE] = min(max(cmd, -1.0), 1.0)
 
+    def set_bypass(self, open_: bool) -> None:
+        with self._lock:
+            self.plant.u[L.U_BYPASS] = 1.0 if open_ else 0.0
+
     def load_cell(self) -> float:
         with self._lock:
             return float(self._last[L.R_FEXT])

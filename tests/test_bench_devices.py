@@ -14,10 +14,12 @@ import pytest
 
 from drivers.acu import AcuCmd, AcuFeedbackTimeout, AcuMode
 from drivers.hp6032a import Status
+from drivers.load_servo import IoStatus
 from hil.cli import main
 from hil.config import load_bench
 from hil.devices import open_bench
 from hil.doctor import check_bench
+from sim_targets.ema import layout as L
 
 
 @pytest.fixture
@@ -35,7 +37,8 @@ def test_set_28v_move_through_can_and_iout_rises_while_the_motor_accelerates(ben
     assert Status.CV in psu.status()
     assert psu.measure_voltage() == pytest.approx(28.0, abs=0.05)
     i_rest = psu.measure_current()
-    # Valve closed: the cylinder's compression loads the rod more and more as it moves.
+    # Bypass and valve closed: the cylinder's compression loads the rod more and more.
+    bench.load.set_bypass(False)
     bench.acu.command(AcuCmd.MOVE_DOWN)
     iout, speed = [], []
     for _ in range(5):
@@ -60,6 +63,7 @@ def test_safe_unloads_stops_and_switches_the_supply_off(bench):
     psu.set_current(30.0)
     psu.set_voltage(28.0)
     psu.output(True)
+    bench.load.set_bypass(False)
     bench.load.set_valve(0.03)
     bench.acu.command(AcuCmd.MOVE_DOWN)
     bench.wait(0.5)
@@ -70,6 +74,8 @@ def test_safe_unloads_stops_and_switches_the_supply_off(bench):
     assert bench.acu.feedback().acu_mode == AcuMode.HALTED
     assert bench.load.read().valve_cmd == 0.0
     assert bench.world.last()["valve_cmd"] == 0.0
+    assert bench.load.read().status & IoStatus.BYPASS_OPEN  # echoed by the I/O module
+    assert bench.world.plant.u[L.U_BYPASS] == 1.0  # the cylinder is unloaded
 
 
 def test_doctor_passes_on_the_simulated_bench(bench):

@@ -66,6 +66,7 @@ def config(channel, **kw):
 def link(channel):
     clock, wire = Clock(), Wire(channel)
     io = LoadServoIO(config(channel), clock=clock)
+    io.set_bypass(False)  # a loaded servo: the frames below carry DO0 = 0
     yield io, wire, clock
     io.close()
     wire.bus.shutdown()
@@ -116,7 +117,11 @@ def test_sim_backend_is_the_can_module_on_a_virtual_channel(channel):
     io = LoadServoIO(LoadIoConfig(backend="sim", can=CanConfig("socketcan", channel)))
     try:
         io.service()
-        assert wire.sent() == [("BENCH_IO_AO", "00 00 00")]
+        # byte 2: counter in bits 0-3, DO0 (bypass open) in bit 4: a bench starts unloaded
+        assert wire.sent() == [("BENCH_IO_AO", "00 00 10")]
+        io.set_bypass(False)
+        io.service()
+        assert wire.sent() == [("BENCH_IO_AO", "00 00 01")]
     finally:
         io.close()
         wire.bus.shutdown()
@@ -138,8 +143,9 @@ def test_valve_commands_frame_by_frame(link):
         (io.service, None, True, [("BENCH_IO_AO", "01 80 03")]),  # -32767 = -10 V
         (lambda: io.set_valve(-0.1), -0.1, False, []),
         (io.service, None, False, [("BENCH_IO_AO", "33 f3 04")]),  # -1 V = code -3277
-        (io.safe, None, False, [("BENCH_IO_AO", "00 00 05")]),  # unload: at once
-        (io.service, None, False, [("BENCH_IO_AO", "00 00 06")]),
+        # unload: valve 0 and bypass open (DO0, bit 4 of byte 2), at once
+        (io.safe, None, False, [("BENCH_IO_AO", "00 00 15")]),
+        (io.service, None, False, [("BENCH_IO_AO", "00 00 16")]),
     ]
     for k, (call, returns, saturated, frames) in enumerate(protocol):
         clock.t = k * TICK
@@ -162,6 +168,7 @@ def test_valve_full_scale_scales_the_ao(channel):
     wire = Wire(channel)
     io = LoadServoIO(config(channel, valve_full_scale_v=5.0), clock=Clock())
     try:
+        io.set_bypass(False)
         io.set_valve(0.5)
         io.service()
         assert wire.sent() == [("BENCH_IO_AO", "00 20 00")]  # 2.5 V
@@ -215,12 +222,16 @@ class FakeServo:
         self.valve = []
         self.force_n = 0.0
         self.position_m = 0.1
+        self.bypass = None
 
     def add_tick_hook(self, hook):
         self._hooks.append(hook)
 
     def set_valve(self, cmd):
         self.valve.append(cmd)
+
+    def set_bypass(self, open_):
+        self.bypass = open_
 
     def load_cell(self):
         return self.force_n
@@ -240,6 +251,7 @@ class Sim:
         self.peer = SimLoadIo(can.Bus(interface="virtual", channel=channel), self.port,
                               sensors=sensors)
         self.io = LoadServoIO(config(channel), clock=lambda: self.port.t)
+        self.io.set_bypass(False)  # loaded: DO0 = 0 in the frames below
 
     def run(self, ticks):
         for _ in range(ticks):
@@ -261,11 +273,13 @@ def test_peer_frames_byte_by_byte(channel):
     try:
         port.force_n, port.position_m = 2000.0, 0.075  # 0.4 mV/V, 2.5 V
         port.tick()
-        assert wire.sent() == [("IO_AI", "a0 0f 00 20 00"), ("IO_STATUS", "01 00")]
-        wire.inject("BENCH_IO_AO", "ff 7f 00")  # full scale
+        # IO_STATUS bit 4: the bypass valve is open (fail-safe) until the bench closes it
+        assert port.bypass is True
+        assert wire.sent() == [("IO_AI", "a0 0f 00 20 00"), ("IO_STATUS", "11 00")]
+        wire.inject("BENCH_IO_AO", "ff 7f 00")  # full scale, bypass closed
         for _ in range(100):
             port.tick()
-        assert port.valve == [1.0]
+        assert port.valve == [1.0] and port.bypass is False
         frames = wire.sent()
         assert len(frames) == 101 and frames[-2:] == [("IO_AI", "a0 0f 00 20 64"),
                                                       ("IO_STATUS", "03 01")]

@@ -101,6 +101,24 @@ def test_closed_valve_and_moving_ema_build_force_from_compression():
     assert abs(h["speed_rpm"][-1]) < 0.5 * abs(h["speed_rpm"]).max()
 
 
+def test_open_bypass_unloads_the_cylinder():
+    w = SimWorld(keep_history=True)
+    w.set_bypass(True)
+    w.program(28.0, 40.0, True)
+    w.run_for(0.05)
+    w.command(ports.ACU_CMD_MOVE_DOWN)
+    w.run_for(1.5)  # up to full speed with the valve closed
+    h = w.history()
+    v_rod = abs(h["speed_rpm"][-1]) / 60.0 * 2.0 * math.pi * float(w.plant.p[L.P_KX])
+    s = _servo(w)
+    c_ab = float(w.plant.p[L.P_CBYP] + w.plant.p[L.P_CLEAK])
+    # Steady flow through the bypass: dp = A v / c_ab, the force is A dp plus seal drag.
+    f_expected = -(s["a"] ** 2 * v_rod / c_ab + float(w.plant.p[L.P_BCY]) * v_rod)
+    assert abs(h["speed_rpm"][-1]) > 4500.0  # on the plateau: nothing holds the rod
+    assert h["rod_force_n"][-1] == pytest.approx(f_expected, rel=0.05)
+    assert abs(h["rod_force_n"][-1]) < 300.0
+
+
 def test_supply_enters_cc_and_the_bus_sags_when_the_ema_draws_more_than_iset():
     w = SimWorld()
     w.program(28.0, 8.0, True)

@@ -49,6 +49,7 @@ from .layout import (
     P_BCY,
     P_BETA,
     P_CBUS,
+    P_CBYP,
     P_CLC,
     P_CLEAK,
     P_DPLAM,
@@ -156,6 +157,7 @@ from .layout import (
     T_DJDX,
     T_F1G,
     T_JTOT,
+    U_BYPASS,
     U_FEXT,
     U_ISET,
     U_LOAD_MODE,
@@ -390,13 +392,14 @@ def orifice(dp, dp_lam):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def servo_rhs(xv, vv, p1, p2, y, vy, f_lc, u_valve, p):
+def servo_rhs(xv, vv, p1, p2, y, vy, f_lc, u_valve, c_ab, p):
     """Hydraulic load servo (DESIGN.md 5): d/dt of (x_v, v_v, p_A, p_B, y, v_y).
 
     Spool: second order, ``x_v'' = w_v^2 (u - x_v) - 2 z w_v x_v'``. Four-way critically
     centred valve, ``Q = K_v x_v sqrt(dp)`` per metering land. Double-rod cylinder, chamber
     A pushes the rod in the extension direction; each chamber ``p' = beta/V (Q -+ A v_y)``
-    with internal leakage A -> B. The piston carries ``-f_lc``, the load cell's reaction."""
+    with a laminar path A -> B of conductance ``c_ab`` (internal leakage, plus the bypass
+    valve when it is open). The piston carries ``-f_lc``, the load cell's reaction."""
     wv = p[P_WV]
     dvv = wv * wv * (u_valve - xv) - 2.0 * p[P_ZV] * wv * vv
     kv = p[P_KV] * xv
@@ -408,7 +411,7 @@ def servo_rhs(xv, vv, p1, p2, y, vy, f_lc, u_valve, p):
         q1 = kv * orifice(p1 - p[P_PT], dpl)
         q2 = -kv * orifice(p[P_PS] - p2, dpl)
     a = p[P_AC]
-    ql = p[P_CLEAK] * (p1 - p2)
+    ql = c_ab * (p1 - p2)
     v1 = p[P_V0] + a * (y - p[P_YMIN])
     v2 = p[P_V0] + a * (p[P_YMAX] - y)
     dp1 = p[P_BETA] * (q1 - a * vy - ql) / v1
@@ -485,6 +488,7 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
     klc = p[P_KLC]
     clc = p[P_CLC]
     u_valve = min(max(u[U_VALVE], -1.0), 1.0)
+    c_ab = p[P_CLEAK] + (p[P_CBYP] if u[U_BYPASS] > 0.5 else 0.0)
     xv = x[S_XV]
     vv = x[S_VV]
     p1 = x[S_P1]
@@ -614,7 +618,7 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
             if servo:
                 f1 = klc * (ycy + kx * th) + clc * (vcy + kx * w)
                 t_ideal = -kx * f1
-                h1 = servo_rhs(xv, vv, p1, p2, ycy, vcy, f1, u_valve, p)
+                h1 = servo_rhs(xv, vv, p1, p2, ycy, vcy, f1, u_valve, c_ab, p)
             k1 = rhs(w, ia, ib, sa, sb, sc, p, ca, cb, cc, va, vb, vc, t_ideal, eta, jtot,
                      djdth, locked)
             if sup:
@@ -658,7 +662,7 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
             if servo:
                 h2 = servo_rhs(xv + hh * h1[0], vv + hh * h1[1], p1 + hh * h1[2],
                                p2 + hh * h1[3], ycy + hh * h1[4], vcy + hh * h1[5], f2,
-                               u_valve, p)
+                               u_valve, c_ab, p)
                 xv += dt * h2[0]
                 vv += dt * h2[1]
                 p1 += dt * h2[2]

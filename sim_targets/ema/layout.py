@@ -92,7 +92,8 @@ U_SUPPLY_MODE = 7  # SUPPLY_IDEAL (bus at U_VDC) / SUPPLY_MODEL
 U_VSET = 8  # programmed supply voltage [V] (SUPPLY_MODEL)
 U_ISET = 9  # programmed supply current limit [A]
 U_SUPPLY_ON = 10  # output relay: 1 on, 0 off
-N_INPUT = 11
+U_BYPASS = 11  # load-servo bypass (cross-port) valve: 1 open = unloaded, 0 closed
+N_INPUT = 12
 
 LOAD_IDEAL = 0.0  # F_ext = Nz * F_1g(x_a)
 LOAD_EXTERNAL = 1.0  # F_ext = u[U_FEXT]
@@ -162,7 +163,8 @@ P_INV_TCV = 49  # 1 / integral time of the CV regulator [1/s]
 P_PMAX = 50  # autoranging power envelope [W]
 P_IRATED = 51  # current rating [A]
 P_ISINK = 52  # down-programmer sink current [A]
-N_PARAM = 53
+P_CBYP = 53  # conductance of the open bypass valve A <-> B [m^3/s/Pa]
+N_PARAM = 54
 
 # --- kinematics table `tab` (uniform in rod position, row i at x = i / P_TAB_INV_DX) ----
 T_F1G = 0  # rod force at Nz = 1 [N], + tensile

@@ -79,6 +79,7 @@ SCHEMA: dict[tuple[str, str], tuple[float, float, bool]] = {
     ("load_servo", "viscous_friction"): (0.0, 1e6, True),
     ("load_servo", "load_cell_stiffness"): (1e5, 1e11, True),
     ("load_servo", "load_cell_damping"): (0.0, 1e7, True),
+    ("load_servo", "bypass_conductance"): (0.0, 1e-6, False),
     ("supply", "bus_capacitance"): (1e-6, 10.0, True),
     ("supply", "cv_transconductance"): (0.01, 1e4, True),
     ("supply", "cv_integral_time"): (1e-5, 10.0, True),
@@ -271,6 +272,7 @@ def _pack_servo(v: dict[tuple[str, str], float], p: np.ndarray) -> None:
     p[L.P_BCY] = ls["viscous_friction"]
     p[L.P_KLC] = ls["load_cell_stiffness"]
     p[L.P_CLC] = ls["load_cell_damping"]
+    p[L.P_CBYP] = ls["bypass_conductance"]
     p[L.P_CBUS] = v["supply", "bus_capacitance"]
     p[L.P_GCV] = v["supply", "cv_transconductance"]
     p[L.P_INV_TCV] = 1.0 / v["supply", "cv_integral_time"]
