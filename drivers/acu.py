@@ -288,8 +288,9 @@ class AcuDriver:
         self._cmd_cycle.restart(now)
 
     def _send(self, msg: Message, values: dict[str, int]) -> None:
-        self._bus.send(can.Message(arbitration_id=msg.frame_id, data=msg.encode(values),
-                                   is_extended_id=False))
+        # strict=False: command() has range-checked the values already.
+        data = msg.encode(values, strict=False)
+        self._bus.send(can.Message(arbitration_id=msg.frame_id, data=data, is_extended_id=False))
 
     def _receive(self, frame: can.Message, now: float) -> None:
         if frame.is_error_frame or frame.is_remote_frame or frame.is_extended_id:

@@ -109,7 +109,9 @@ def encode_saturated(msg: Message, values: dict[str, float]) -> bytes:
         if sig.maximum is not None:
             v = min(v, sig.maximum)
         clipped[sig.name] = v
-    return msg.encode(clipped)
+    # strict=False: every value is in range by construction, and cantools' own check of
+    # each signal costs ~12 us per frame, a tenth of a 1 ms tick in simulation.
+    return msg.encode(clipped, strict=False)
 
 
 def frame_bits(dlc: int, *, worst_case: bool = True) -> int:

@@ -140,7 +140,7 @@ class CanIoModule:
     def write_valve_volts(self, volts: float, bypass: bool = False) -> None:
         lo, hi = self.ao_range_v
         data = self._ao.encode({"ao0_valve": min(max(volts, lo), hi), "counter": self._counter,
-                                "do0_bypass": int(bypass)})
+                                "do0_bypass": int(bypass)}, strict=False)  # in range
         self._counter = (self._counter + 1) % 16
         self._bus.send(can.Message(arbitration_id=self._ao.frame_id, data=data,
                                    is_extended_id=False))

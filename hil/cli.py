@@ -156,6 +156,21 @@ def build_parser() -> argparse.ArgumentParser:
                        help="skip the 0.1 us reference run (10x the switching run's time)")
     plant.add_argument("--json", action="store_true", help="print one JSON object instead")
     plant.set_defaults(func=cmd_bench_plant)
+    world = bsub.add_parser(
+        "world", help="coupled world and simulated bench speed",
+        description="Times the same extension (28 V, unloaded cylinder) three ways, per "
+                    "fidelity: the EMA plant alone (ideal load and supply), the simulated "
+                    "world (EMA + hydraulic servo + supply in one kernel, one SimWorld.tick "
+                    "per 1 ms), and the whole simulated bench (the drivers talking through "
+                    "pyvisa and python-can to the sim targets, Bench.step per tick). "
+                    "Reports real-time factors, their ratio, and the drivers' and "
+                    "transports' cost per tick.")
+    world.add_argument("--seconds", type=float, default=2.0,
+                       help="simulated seconds per run (default 2)")
+    world.add_argument("--repeats", type=int, default=3,
+                       help="time each run this many times, keep the fastest")
+    world.add_argument("--json", action="store_true", help="print one JSON object instead")
+    world.set_defaults(func=cmd_bench_world)
     return ap
 
 
@@ -336,6 +351,17 @@ def cmd_supply_set(args: argparse.Namespace) -> int:
             bench.wait(0.2)  # let the simulated output settle before it is read back
 
     return _supply_command(args, act)
+
+
+def cmd_bench_world(args: argparse.Namespace) -> int:
+    from .bench import print_world_benchmark, world_benchmark
+
+    res = world_benchmark(seconds=args.seconds, repeats=max(1, args.repeats))
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print_world_benchmark(res)
+    return EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:

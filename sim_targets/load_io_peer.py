@@ -126,4 +126,4 @@ class SimLoadIo:
 
     def _send(self, msg: Message, codes: dict[str, int]) -> None:
         self._bus.send(can.Message(arbitration_id=msg.frame_id, is_extended_id=False,
-                                   data=msg.encode(codes, scaling=False)))
+                                   data=msg.encode(codes, scaling=False, strict=False)))
