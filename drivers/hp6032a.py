@@ -205,6 +205,7 @@ class HP6032A:
         check_errors: bool = True,
     ) -> None:
         self.resource = resource
+        self.resource_manager: pyvisa.ResourceManager | None = None  # set when owned
         self.envelope = envelope
         self.check_errors = check_errors
         #: Held for the duration of every transaction (write + reply).
@@ -288,6 +289,14 @@ class HP6032A:
             )
 
     # --- setpoints --------------------------------------------------------------------------
+
+    def check_setpoints(self, volts: float | None = None, amps: float | None = None) -> None:
+        """Raise SetpointRefused if ``volts`` [V] or ``amps`` [A] would be refused; sends
+        nothing. Lets a caller refuse a *pair* before writing either half of it."""
+        if volts is not None:
+            self._check_voltage(volts)
+        if amps is not None:
+            self._check_current(amps)
 
     def set_voltage(self, volts: float) -> None:
         """Program VSET [V]: 0-60 V and within the envelope, else SetpointRefused."""
@@ -414,9 +423,13 @@ class HP6032A:
         return True
 
     def close(self) -> None:
-        """Close the VISA session (the output is left as it is)."""
+        """Close the VISA session, and the resource manager if :func:`open_hp6032a`
+        opened it for this driver (the output is left as it is)."""
         with self.lock:
             self.resource.close()
+            if self.resource_manager is not None:
+                self.resource_manager.close()
+                self.resource_manager = None
 
 
 def open_hp6032a(
@@ -439,7 +452,9 @@ def open_hp6032a(
     if not isinstance(resource, MessageBasedResource):
         resource.close()
         raise TypeError(f"{address!r} is not a message-based resource")
-    return HP6032A(resource, envelope=envelope, check_errors=check_errors)
+    driver = HP6032A(resource, envelope=envelope, check_errors=check_errors)
+    driver.resource_manager = rm  # owned: closed with the driver
+    return driver
 
 
 # --- reply parsing ------------------------------------------------------------------------
@@ -488,7 +503,9 @@ class SupplyMonitor:
 
     :meth:`latest` never touches the bus or the driver's lock, so the bench loop can read
     the supply's state at its own rate however slow the GPIB is. Poll failures are
-    counted (``errors``) and kept (``last_error``); the thread carries on.
+    counted (``errors``) and kept (``last_error``); the thread carries on. Only
+    :meth:`latest` is lock-free: a command from the loop (``safe_off``, a setpoint) waits
+    for a poll in progress, up to the GPIB timeout if the unit has stopped answering.
     """
 
     def __init__(self, driver: HP6032A, period: float = 0.1,
@@ -542,12 +559,18 @@ class SupplyMonitor:
 
     def _run(self) -> None:
         next_due = time.monotonic()
+        failing = False
         while not self._stop.is_set():
             try:
                 self.sample_now()
+                if failing:
+                    log.warning("%s monitor: polling again after %d failures", MODEL,
+                                self.errors)
+                failing = False
             except Exception:  # counted and kept by sample_now; the thread must survive
-                if self.errors == 1:
+                if not failing:  # once per outage, not once per poll
                     log.warning("%s monitor: poll failed", MODEL, exc_info=True)
+                failing = True
             # Fixed rate; after a long stall (a GPIB timeout) resume without catching up.
             next_due = max(next_due + self.period, time.monotonic())
             self._stop.wait(next_due - time.monotonic())

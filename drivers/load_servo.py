@@ -3,13 +3,18 @@
 One API, :class:`LoadServoIO`, over backends chosen by :class:`LoadIoConfig` (like
 python-can's interface table, see :data:`BACKENDS`):
 
-* ``can``: a generic CAN analog I/O node (1 AO, 2 AI; frames of ``drivers/load_io.dbc``)
-  through python-can. This is the bench backend: socketcan, pcan, kvaser... by
+* ``can``: our own CAN analog I/O node (1 AO, 1 DO, 2 AI; frames of
+  ``drivers/load_io.dbc``) through python-can: socketcan, pcan, kvaser... by
   ``LoadIoConfig.can`` alone.
 * ``sim``: the same module on a python-can ``virtual`` channel, where
   :class:`sim_targets.load_io_peer.SimLoadIo` answers for the module.
+* ``canopen``: a standard CiA 401 CANopen I/O module (``drivers/cia401_io.eds``, node
+  ``LoadIoConfig.node_id``) through the ``canopen`` library, on the bus ``LoadIoConfig.can``
+  names: :class:`drivers.load_servo_canopen.Cia401Module`. This is what a bench buys off
+  the shelf. On a ``virtual`` channel :class:`sim_targets.canopen_io_peer.SimCia401Io`
+  answers for the module.
 
-Calibration lives here, not in the module: the module speaks mV/V and volts; the driver
+Calibration lives here, not in the module: a backend hands up mV/V and volts; the driver
 turns them into newtons and metres with the config's gains and offsets. The valve
 command is normalised (-1..1 of rated spool travel, + extends the load cylinder).
 """
@@ -56,6 +61,7 @@ class LoadIoConfig:
     lvdt_offset_m: float = 0.0  # position read at 0 V [m]
     valve_full_scale_v: float = 10.0  # AO volts for a valve command of 1 [V]
     feedback_timeout: float = 0.05  # longest silence of IO_AI that is not a loss [s]
+    node_id: int = 1  # CANopen node id of the module (backend "canopen"), 1..127
 
     def __post_init__(self):
         if self.backend not in BACKENDS:
@@ -70,6 +76,9 @@ class LoadIoConfig:
                              f"scale), got {self.valve_full_scale_v!r}")
         if not self.feedback_timeout > 0.0:
             raise ValueError(f"feedback_timeout must be > 0 s, got {self.feedback_timeout!r}")
+        if not (isinstance(self.node_id, int) and 1 <= self.node_id <= 127):
+            raise ValueError(f"node_id must be a CANopen node id in 1..127, "
+                             f"got {self.node_id!r}")
 
 
 class LoadIoTimeout(TimeoutError):
@@ -185,10 +194,23 @@ def _open_sim(cfg: LoadIoConfig) -> CanIoModule:
     return _open_can(replace(cfg, can=replace(cfg.can, interface="virtual")))
 
 
+def _open_canopen(cfg: LoadIoConfig) -> LoadIoBackend:
+    # Imported here: the DBC backends need neither canopen nor the EDS.
+    from .load_servo_canopen import Cia401Module
+
+    bus = open_bus(cfg.can)
+    try:
+        return Cia401Module(bus, cfg.node_id, feedback_timeout=cfg.feedback_timeout)
+    except BaseException:
+        bus.shutdown()
+        raise
+
+
 # backend name -> opener; the bench picks one by LoadIoConfig.backend.
 BACKENDS: dict[str, Callable[[LoadIoConfig], LoadIoBackend]] = {
     "can": _open_can,
     "sim": _open_sim,
+    "canopen": _open_canopen,
 }
 
 

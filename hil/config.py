@@ -23,6 +23,8 @@ Example (a real bench)::
     channel = "can0"
 
     [load_servo]
+    protocol = "canopen"       # a CiA 401 I/O module; "io-dbc" = drivers/load_io.dbc
+    node_id = 5
     interface = "socketcan"
     channel = "can1"
     load_cell_n_per_mv_v = 5000.0
@@ -36,6 +38,14 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+import can
+from pyvisa import rname
+
+from drivers.can_bus import CanConfig
+from drivers.load_servo import LoadIoConfig
+
+_IO = LoadIoConfig()  # the driver's defaults are the bench file's defaults
+
 
 class ConfigError(ValueError):
     """A bench file is unreadable or a key is unknown, of the wrong type or out of range."""
@@ -44,8 +54,7 @@ class ConfigError(ValueError):
 # A key's rule: (type, low, high) for numbers, a tuple of allowed strings, or str.
 Rule = tuple[type, float, float] | tuple[str, ...] | type
 
-CAN_INTERFACES = ("virtual", "socketcan", "pcan", "kvaser", "vector", "ixxat", "slcan",
-                  "nican", "neovi", "gs_usb", "canalystii", "systec", "usb2can", "udp_multicast")
+CAN_INTERFACES = tuple(sorted(can.VALID_INTERFACES))  # python-can's own name table
 
 
 @dataclass(frozen=True)
@@ -62,7 +71,7 @@ class SupplyConfig:
 
     RULES = {"backend": ("sim", "visa"), "address": str, "visa_library": str,
              "timeout_ms": (float, 10.0, 60000.0), "v_min": (float, 0.0, 60.0),
-             "v_max": (float, 0.0, 60.0), "i_max": (float, 0.0, 50.0),
+             "v_max": (float, 0.1, 60.0), "i_max": (float, 0.1, 50.0),
              "ov_level": (float, 0.0, 64.0), "monitor_period": (float, 0.01, 10.0)}
 
     @property
@@ -75,7 +84,7 @@ class CanDeviceConfig:
     interface: str = "virtual"
     channel: str = ""
     bitrate: int = 1_000_000
-    feedback_timeout: float = 0.05  # silence beyond this is reported [s]
+    feedback_timeout: float = _IO.feedback_timeout  # silence beyond this is reported [s]
 
     RULES = {"interface": CAN_INTERFACES, "channel": str,
              "bitrate": (int, 10_000, 8_000_000), "feedback_timeout": (float, 0.002, 10.0)}
@@ -87,17 +96,35 @@ class CanDeviceConfig:
 
 @dataclass(frozen=True)
 class LoadServoConfig(CanDeviceConfig):
-    # Calibration of the CAN analog I/O module's channels (see drivers/load_servo.py).
-    load_cell_n_per_mv_v: float = 5000.0  # load cell: N per mV/V of bridge output
-    load_cell_offset_n: float = 0.0
-    lvdt_m_per_v: float = 0.03  # LVDT: m per volt of demodulated output
-    lvdt_offset_m: float = 0.0
-    valve_full_scale_v: float = 10.0  # valve amplifier input at 100 % spool command [V]
+    """The load servo's I/O module: its protocol on the CAN bus and the calibration of
+    its channels (the fields of :class:`drivers.load_servo.LoadIoConfig`)."""
 
-    RULES = {**CanDeviceConfig.RULES,
-             "load_cell_n_per_mv_v": (float, 1.0, 1e6), "load_cell_offset_n": (float, -1e5, 1e5),
-             "lvdt_m_per_v": (float, 1e-5, 10.0), "lvdt_offset_m": (float, -10.0, 10.0),
+    protocol: str = "io-dbc"  # "io-dbc": drivers/load_io.dbc; "canopen": a CiA 401 module
+    node_id: int = 1  # CANopen node id (protocol "canopen")
+    load_cell_n_per_mv_v: float = _IO.load_cell_n_per_mv_v  # N per mV/V (sign = polarity)
+    load_cell_offset_n: float = _IO.load_cell_offset_n
+    lvdt_m_per_v: float = _IO.lvdt_m_per_v  # m per V of conditioner output (sign too)
+    lvdt_offset_m: float = _IO.lvdt_offset_m
+    valve_full_scale_v: float = _IO.valve_full_scale_v  # amplifier input at 100 % [V]
+
+    RULES = {**CanDeviceConfig.RULES, "protocol": ("io-dbc", "canopen"),
+             "node_id": (int, 1, 127),
+             "load_cell_n_per_mv_v": (float, -1e6, 1e6), "load_cell_offset_n": (float, -1e5, 1e5),
+             "lvdt_m_per_v": (float, -10.0, 10.0), "lvdt_offset_m": (float, -10.0, 10.0),
              "valve_full_scale_v": (float, 0.1, 10.0)}
+
+    def io_config(self, channel: str | None = None) -> LoadIoConfig:
+        """The driver's configuration (on ``channel`` instead of the configured one: the
+        simulated bench gives each bench its own virtual channel)."""
+        backend = "canopen" if self.protocol == "canopen" else (
+            "sim" if self.simulated else "can")
+        return LoadIoConfig(
+            backend=backend, can=CanConfig(self.interface, channel or self.channel,
+                                           self.bitrate),
+            node_id=self.node_id, load_cell_n_per_mv_v=self.load_cell_n_per_mv_v,
+            load_cell_offset_n=self.load_cell_offset_n, lvdt_m_per_v=self.lvdt_m_per_v,
+            lvdt_offset_m=self.lvdt_offset_m, valve_full_scale_v=self.valve_full_scale_v,
+            feedback_timeout=self.feedback_timeout)
 
 
 @dataclass(frozen=True)
@@ -188,10 +215,36 @@ def load_bench(path: str | Path | None) -> BenchConfig:
                               f"{', '.join(sections)}")
         out[sec] = _section(p, sec, table, sections[sec])
     cfg = replace(base, **out, source=p)
+    _cross_check(cfg, p)
+    return cfg
+
+
+def _cross_check(cfg: BenchConfig, p: str) -> None:
+    """What single keys cannot say: relations between keys, addresses, files."""
     s = cfg.supply
     if s.v_min >= s.v_max:
         raise ConfigError(f"{p}: [supply].v_min ({s.v_min:g} V) must be below v_max "
                           f"({s.v_max:g} V)")
+    if s.simulated and s.ov_level <= s.v_max:
+        raise ConfigError(f"{p}: [supply].ov_level ({s.ov_level:g} V) must exceed v_max "
+                          f"({s.v_max:g} V), or the simulated unit trips on an allowed "
+                          "setpoint")
+    try:
+        rname.parse_resource_name(s.address)
+    except rname.InvalidResourceName as exc:
+        raise ConfigError(f"{p}: [supply].address {s.address!r} is not a VISA resource "
+                          f"name ({exc}); e.g. 'GPIB0::5::INSTR'") from None
+    try:
+        cfg.load_servo.io_config()
+    except ValueError as exc:
+        raise ConfigError(f"{p}: [load_servo]: {exc}") from None
+    if cfg.simulation.params:
+        from sim_targets.ema import ParameterError, load
+
+        try:
+            load(cfg.simulation.params)
+        except ParameterError as exc:
+            raise ConfigError(f"{p}: [simulation].params: {exc}") from None
     sims = {"supply": cfg.supply.simulated, "acu": cfg.acu.simulated,
             "load_servo": cfg.load_servo.simulated}
     if len(set(sims.values())) > 1:
@@ -205,4 +258,3 @@ def load_bench(path: str | Path | None) -> BenchConfig:
         # Two sim peers on one virtual channel would each see the other's frames.
         raise ConfigError(f"{p}: [acu].channel and [load_servo].channel must differ in "
                           "simulation")
-    return cfg

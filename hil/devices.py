@@ -30,9 +30,9 @@ import can
 from drivers.acu import AcuDriver
 from drivers.can_bus import CanConfig, open_bus
 from drivers.hp6032a import HP6032A, Envelope, SupplyMonitor, open_hp6032a
-from drivers.load_servo import LoadIoConfig, LoadServoIO
+from drivers.load_servo import LoadServoIO
 
-from .config import BenchConfig, LoadServoConfig
+from .config import BenchConfig
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +51,8 @@ class Bench:
     acu: AcuDriver | None = None
     load: LoadServoIO | None = None
     world: object | None = None  # SimWorld when simulated
-    sim_targets: dict[str, object] = field(default_factory=dict)
+    sim_targets: dict[str, object] = field(default_factory=dict)  # the peers, by device
+    visa_library: object | None = None  # the simulated supply's VISA library
     _next_monitor: float = 0.0
 
     @property
@@ -128,16 +129,6 @@ def supply_envelope(cfg: BenchConfig) -> Envelope:
     return Envelope(s.v_min, s.v_max, s.i_max, source=f"[supply] of {cfg.source}")
 
 
-def load_io_config(cfg: LoadServoConfig, *, simulated: bool, channel: str) -> LoadIoConfig:
-    return LoadIoConfig(
-        backend="sim" if simulated else "can",
-        can=CanConfig(cfg.interface, channel, cfg.bitrate),
-        load_cell_n_per_mv_v=cfg.load_cell_n_per_mv_v,
-        load_cell_offset_n=cfg.load_cell_offset_n, lvdt_m_per_v=cfg.lvdt_m_per_v,
-        lvdt_offset_m=cfg.lvdt_offset_m, valve_full_scale_v=cfg.valve_full_scale_v,
-        feedback_timeout=cfg.feedback_timeout)
-
-
 def open_bench(cfg: BenchConfig, devices: tuple[str, ...] = DEVICES, *,
                start_monitor: bool = True) -> Bench:
     """Open ``devices`` of the bench ``cfg`` (simulated or real, as configured).
@@ -171,8 +162,7 @@ def _open_real(bench: Bench, cfg: BenchConfig, devices, start_monitor: bool) -> 
         bench.acu = AcuDriver(open_bus(CanConfig(a.interface, a.channel, a.bitrate)),
                               feedback_timeout=a.feedback_timeout)
     if "load_servo" in devices:
-        ls = cfg.load_servo
-        bench.load = LoadServoIO(load_io_config(ls, simulated=False, channel=ls.channel))
+        bench.load = LoadServoIO(cfg.load_servo.io_config())
 
 
 def _open_sim(cfg: BenchConfig, devices) -> Bench:
@@ -196,6 +186,7 @@ def _open_sim(cfg: BenchConfig, devices) -> Bench:
             model = Hp6032aModel(world, ov_level=s.ov_level)
             lib.attach(s.address, model)
             bench.sim_targets["supply"] = model
+            bench.visa_library = lib  # its transcript is what was sent
             bench.supply = open_hp6032a(s.address, visa_library=lib,
                                         envelope=supply_envelope(cfg),
                                         timeout_ms=int(s.timeout_ms))
@@ -209,10 +200,15 @@ def _open_sim(cfg: BenchConfig, devices) -> Bench:
                                   clock=bench.clock, feedback_timeout=a.feedback_timeout)
         if "load_servo" in devices:
             ls = cfg.load_servo
-            io_cfg = load_io_config(ls, simulated=True, channel=f"{ls.channel}-{tag}")
-            bench.sim_targets["load_servo"] = SimLoadIo(
-                can.Bus(interface="virtual", channel=io_cfg.can.channel), world,
-                sensors=io_cfg)
+            io_cfg = ls.io_config(channel=f"{ls.channel}-{tag}")
+            peer_bus = can.Bus(interface="virtual", channel=io_cfg.can.channel)
+            if ls.protocol == "canopen":
+                from sim_targets.canopen_io_peer import SimCia401Io
+
+                peer = SimCia401Io(peer_bus, world, node_id=ls.node_id, sensors=io_cfg)
+            else:
+                peer = SimLoadIo(peer_bus, world, sensors=io_cfg)
+            bench.sim_targets["load_servo"] = peer
             bench.load = LoadServoIO(io_cfg, clock=bench.clock)
     except BaseException:
         bench.close()

@@ -2,7 +2,9 @@
 
 Each check talks to its device through the same driver a run uses and returns one
 :class:`DeviceCheck`. Nothing is energised: the supply is only queried, the ACU gets no
-move request, the valve command stays 0.
+move request, the valve command stays 0 and the bypass open. A device that cannot be
+opened or that fails mid-check is reported as not ok with the reason; the other devices
+are still checked (on a real bench each is opened on its own for that reason).
 """
 
 from __future__ import annotations
@@ -14,7 +16,8 @@ from drivers.can_bus import cycle_s, load_dbc
 from drivers.hp6032a import Status, SupplyError
 from drivers.load_servo import IoStatus, LoadIoTimeout
 
-from .devices import Bench
+from .config import BenchConfig
+from .devices import DEVICES, Bench, open_bench
 
 # Undervoltage is not among them: before a run the supply is normally off, and an
 # unpowered bus is what the ACU then reports. It is shown in the detail instead.
@@ -34,16 +37,46 @@ class DeviceCheck:
         return asdict(self)
 
 
-def check_bench(bench: Bench) -> list[DeviceCheck]:
-    cfg = bench.config
+def backend_of(cfg: BenchConfig, device: str) -> str:
+    if device == "supply":
+        return f"{cfg.supply.backend} {cfg.supply.address}"
+    c = cfg.acu if device == "acu" else cfg.load_servo
+    proto = f" {cfg.load_servo.protocol}" if device == "load_servo" else ""
+    return f"can{proto} {c.interface} {c.channel}"
+
+
+def run_doctor(cfg: BenchConfig) -> list[DeviceCheck]:
+    """Open and check every device of ``cfg``; never raises for a device's failure."""
+    if cfg.simulated:  # one simulated world behind all three
+        try:
+            with open_bench(cfg) as bench:
+                return check_bench(bench)
+        except Exception as exc:
+            return [DeviceCheck(d, backend_of(cfg, d), False, f"cannot open: {exc}")
+                    for d in DEVICES]
     checks = []
-    if bench.supply is not None:
-        checks.append(check_supply(bench, f"{cfg.supply.backend} {cfg.supply.address}"))
-    if bench.acu is not None:
-        checks.append(check_acu(bench, f"can {cfg.acu.interface} {cfg.acu.channel}"))
-    if bench.load is not None:
-        ls = cfg.load_servo
-        checks.append(check_load_servo(bench, f"can {ls.interface} {ls.channel}"))
+    for device in DEVICES:
+        try:
+            with open_bench(cfg, (device,), start_monitor=False) as bench:
+                checks += check_bench(bench)
+        except Exception as exc:  # one dead device must not hide the others
+            checks.append(DeviceCheck(device, backend_of(cfg, device), False,
+                                      f"cannot open: {exc}"))
+    return checks
+
+
+def check_bench(bench: Bench) -> list[DeviceCheck]:
+    checks = []
+    for device, check in (("supply", check_supply), ("acu", check_acu),
+                          ("load_servo", check_load_servo)):
+        if getattr(bench, "load" if device == "load_servo" else device) is None:
+            continue
+        backend = backend_of(bench.config, device)
+        try:
+            checks.append(check(bench, backend))
+        except Exception as exc:  # e.g. a CAN send refused with no node to acknowledge
+            checks.append(DeviceCheck(device, backend, False,
+                                      f"{type(exc).__name__}: {exc}"))
     return checks
 
 
@@ -65,7 +98,8 @@ def check_supply(bench: Bench, backend: str) -> DeviceCheck:
     bad = sts & (Status.OV | Status.OT | Status.AC | Status.FOLD | Status.RI)
     if bad:
         problems.append(f"status latched {bad!r}")
-    state = "/".join(f.name for f in Status if f in sts and f.name) or "output off"
+    state = ("/".join(f.name for f in Status if f in sts and f.name)
+             or "no CV/CC (output off, tripped or unregulated)")
     detail = (f"{ident}: {state}, {v:.2f} V {i:.2f} A "
               f"(set {vset:.2f} V {iset:.2f} A)")
     return DeviceCheck("supply", backend, not problems,
@@ -75,9 +109,9 @@ def check_supply(bench: Bench, backend: str) -> DeviceCheck:
 def check_acu(bench: Bench, backend: str) -> DeviceCheck:
     acu = bench.acu
     try:
-        acu.wait_for("ACU_STATUS", 0.5, step=bench.step)  # the 100 ms heartbeat
+        acu.wait_for("ACU_STATUS", 0.5, step=bench.step)  # the ACU's 100 ms status frame
     except AcuFeedbackTimeout as exc:
-        return DeviceCheck("acu", backend, False, f"no heartbeat: {exc}")
+        return DeviceCheck("acu", backend, False, f"ACU not talking: {exc}")
     counts = {m: acu.received(m) for m in FEEDBACK_MESSAGES}
     t0 = bench.clock()
     bench.wait(RATE_WINDOW_S)

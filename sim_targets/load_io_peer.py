@@ -27,6 +27,23 @@ from .ports import LoadServoPort
 CODE_MAX = 32767  # +-full scale; -32768 is never produced
 
 
+def sensor_outputs(sensors: LoadIoConfig, port: LoadServoPort) -> tuple[float, float]:
+    """What the sensors put out for the port's force and position now: (load-cell bridge
+    ratio [mV/V], LVDT conditioner output [V]), through the true transfer ``sensors``."""
+    mv_v = (port.load_cell() - sensors.load_cell_offset_n) / sensors.load_cell_n_per_mv_v
+    volts = (port.lvdt() - sensors.lvdt_offset_m) / sensors.lvdt_m_per_v
+    return mv_v, volts
+
+
+def quantise(value: float, lsb: float) -> tuple[int, bool]:
+    """A 16-bit converter's code for ``value`` (``lsb`` per code, same unit): the nearest
+    integer, clipped to +-CODE_MAX; and whether it was clipped (overrange)."""
+    code = round(value / lsb)
+    if abs(code) > CODE_MAX:
+        return (CODE_MAX if code > 0 else -CODE_MAX), True
+    return code, False
+
+
 class SimLoadIo:
     """I/O module peer: ``port`` is the hydraulic load servo.
 
@@ -97,15 +114,11 @@ class SimLoadIo:
 
     def _sample(self) -> tuple[int, int]:
         """Sample both inputs now: (load-cell code, LVDT code), noting any clip."""
-        s = self.sensors
-        mv_v = (self._port.load_cell() - s.load_cell_offset_n) / s.load_cell_n_per_mv_v
-        volts = (self._port.lvdt() - s.lvdt_offset_m) / s.lvdt_m_per_v
         codes = []
-        for ch, (value, lsb) in enumerate(zip((mv_v, volts), self._lsb, strict=True)):
-            code = round(value / lsb)
-            if abs(code) > CODE_MAX:
-                code = CODE_MAX if code > 0 else -CODE_MAX
-                self._overrange[ch] = True
+        values = sensor_outputs(self.sensors, self._port)
+        for ch, (value, lsb) in enumerate(zip(values, self._lsb, strict=True)):
+            code, clipped = quantise(value, lsb)
+            self._overrange[ch] |= clipped
             codes.append(code)
         return codes[0], codes[1]
 

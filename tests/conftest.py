@@ -10,9 +10,11 @@ from sim_targets.ema import load, simulate_stroke
 
 
 def pytest_addoption(parser):
-    # Twin tests against real devices arrive with the drivers (issue 3); the option is
-    # declared here so that the whole suite shares one way to name a device.
+    # Twin tests against real devices run only when their device is named here; without
+    # the option they are skipped with a reason, so the default suite needs no hardware.
     parser.addoption("--hw-gpib", default=None, help="VISA address of a real HP 6032A")
+    parser.addoption("--hw-visa-library", default="",
+                     help="pyvisa library for --hw-gpib ('' = system VISA, '@py' = pyvisa-py)")
     parser.addoption("--hw-can", default=None, metavar="INTERFACE:CHANNEL",
                      help="CAN bus of a real ACU, e.g. socketcan:can0")
     parser.addoption("--hw-load-can", default=None, metavar="INTERFACE:CHANNEL",

@@ -69,13 +69,66 @@ def test_safe_unloads_stops_and_switches_the_supply_off(bench):
     bench.wait(0.5)
     assert bench.acu.feedback().speed_rpm < -500.0
     assert bench.safe() == []
-    bench.wait(0.1)
+    bench.wait(0.3)
     assert not psu.status() & (Status.CV | Status.CC)
+    # Output off really de-energises: the down-programmer empties the bus.
+    assert psu.measure_voltage() < 1.0
+    assert bench.acu.feedback().vdc_v < 1.0
     assert bench.acu.feedback().acu_mode == AcuMode.HALTED
     assert bench.load.read().valve_cmd == 0.0
     assert bench.world.last()["valve_cmd"] == 0.0
     assert bench.load.read().status & IoStatus.BYPASS_OPEN  # echoed by the I/O module
     assert bench.world.plant.u[L.U_BYPASS] == 1.0  # the cylinder is unloaded
+
+
+def test_cc_and_bus_sag_read_back_over_gpib(bench):
+    psu = bench.supply
+    psu.set_current(8.0)
+    psu.set_voltage(28.0)
+    psu.output(True)
+    bench.load.set_bypass(False)  # the closed cylinder stalls the EMA: it wants > 8 A
+    bench.acu.command(AcuCmd.MOVE_DOWN)
+    bench.wait(0.6)
+    sts = psu.status()
+    assert Status.CC in sts and Status.CV not in sts
+    assert psu.measure_current() == pytest.approx(8.0, rel=0.01)
+    assert psu.measure_voltage() < 20.0  # sagged below VSET
+
+
+def test_a_refused_pair_sends_neither_half(bench):
+    from drivers.hp6032a import SetpointRefused
+
+    lib = bench.visa_library
+    before = len(lib.transcript(bench.config.supply.address))
+    with pytest.raises(SetpointRefused, match="70"):
+        bench.supply.check_setpoints(70.0, 5.0)
+    assert len(lib.transcript(bench.config.supply.address)) == before
+
+
+def test_ov_trip_crowbars_and_rst_recovers():
+    """OV set on the (simulated) front panel below the programmed voltage."""
+    from drivers.hp6032a import open_hp6032a
+    from sim_targets.supply import Hp6032aModel, SimVisaLibrary
+    from sim_targets.world import SimWorld
+
+    world = SimWorld(fidelity="averaged")
+    lib = SimVisaLibrary()
+    lib.attach("GPIB0::5::INSTR", Hp6032aModel(world, ov_level=20.0))
+    psu = open_hp6032a("GPIB0::5::INSTR", visa_library=lib)
+    try:
+        psu.set_current(10.0)
+        psu.set_voltage(28.0)
+        psu.output(True)
+        world.run_for(0.3)
+        assert Status.OV in psu.status()
+        assert psu.measure_voltage() < 1.0  # output off: the bus is discharged
+        psu.set_voltage(15.0)
+        psu.reset()  # RST re-enables the output after the cause is removed
+        world.run_for(0.3)
+        assert Status.CV in psu.status()
+        assert psu.measure_voltage() == pytest.approx(15.0, abs=0.05)
+    finally:
+        psu.close()
 
 
 def test_doctor_passes_on_the_simulated_bench(bench):
@@ -89,7 +142,7 @@ def test_doctor_reports_a_silent_acu(bench):
     bench.sim_targets["acu"].silent = True
     acu = next(c for c in check_bench(bench) if c.name == "acu")
     assert not acu.ok
-    assert "no heartbeat" in acu.detail
+    assert "ACU not talking" in acu.detail and "ACU_STATUS" in acu.detail
 
 
 def test_can_feedback_silence_is_detected_within_its_timeout(bench):
@@ -106,6 +159,22 @@ def test_can_feedback_silence_is_detected_within_its_timeout(bench):
     e = exc.value
     assert e.timeout_s < e.silent_s <= e.timeout_s + 1e-3 + 1e-9
     assert bench.clock() - t_mute <= bench.config.acu.feedback_timeout + 1e-3 + 1e-9
+
+
+def test_canopen_io_module_drives_the_same_world(tmp_path):
+    """The CiA 401 module (protocol "canopen") in place of the DBC one: same driver API."""
+    f = tmp_path / "bench.toml"
+    f.write_text("[load_servo]\nprotocol = 'canopen'\nnode_id = 7\n")
+    with open_bench(load_bench(f)) as b:
+        checks = check_bench(b)
+        assert all(c.ok for c in checks), checks
+        assert "canopen" in checks[2].backend
+        b.load.set_bypass(False)
+        b.load.set_valve(0.05)
+        b.wait(0.05)
+        assert b.world.last()["valve_cmd"] == pytest.approx(0.05, abs=1e-4)
+        assert b.load.read().force_n > 100.0  # the servo pushes: tensile on the rod
+        assert b.load.read().force_n == pytest.approx(b.world.load_cell(), abs=1.0)
 
 
 def test_doctor_cli_json_and_exit_code(capsys):

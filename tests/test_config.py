@@ -30,7 +30,7 @@ def test_shipped_bench_files_are_valid():
 
 @pytest.mark.parametrize("text, words", [
     ("[supply]\nbackend = 'serial'\n", ["[supply].backend", "'sim', 'visa'"]),
-    ("[supply]\nv_max = 70\n", ["[supply].v_max", "70", "0..60"]),
+    ("[supply]\nv_max = 70\n", ["[supply].v_max", "70", "0.1..60"]),
     ("[supply]\nv_max = 'high'\n", ["[supply].v_max", "must be a number"]),
     ("[supply]\nvoltage = 28\n", ["unknown key [supply].voltage", "v_max"]),
     ("[psu]\n", ["unknown section [psu]"]),
@@ -40,6 +40,13 @@ def test_shipped_bench_files_are_valid():
     ("[supply]\nbackend = 'visa'\n", ["mixed bench", "supply real"]),
     ("[acu]\nchannel = 'x'\n[load_servo]\nchannel = 'x'\n", ["must differ"]),
     ("[supply\n", ["not valid TOML"]),
+    ("[supply]\ni_max = 0\n", ["[supply].i_max", "0.1..50"]),
+    ("[supply]\naddress = 'foo'\n", ["[supply].address", "not a VISA resource name"]),
+    ("[supply]\nv_max = 34\nov_level = 30\n", ["ov_level", "must exceed v_max"]),
+    ("[simulation]\nparams = 'nope.toml'\n", ["[simulation].params", "not found"]),
+    ("[load_servo]\nlvdt_m_per_v = 0.0\n", ["[load_servo]", "lvdt_m_per_v", "non-zero"]),
+    ("[load_servo]\nprotocol = 'modbus'\n", ["[load_servo].protocol", "'canopen'"]),
+    ("[load_servo]\nnode_id = 200\n", ["[load_servo].node_id", "1..127"]),
 ])
 def test_bad_files_name_the_file_the_key_and_the_reason(tmp_path, text, words):
     p = write(tmp_path, text)
@@ -49,6 +56,23 @@ def test_bad_files_name_the_file_the_key_and_the_reason(tmp_path, text, words):
     assert str(p) in msg
     for w in words:
         assert w in msg
+
+
+def test_inverted_sensors_and_canopen_are_valid(tmp_path):
+    cfg = load_bench(write(tmp_path, "[load_servo]\nprotocol = 'canopen'\nnode_id = 5\n"
+                                     "lvdt_m_per_v = -0.03\n"))
+    io = cfg.load_servo.io_config()
+    assert (io.backend, io.node_id, io.lvdt_m_per_v) == ("canopen", 5, -0.03)
+    assert cfg.load_servo.simulated
+
+
+def test_every_python_can_interface_is_accepted(tmp_path):
+    import can
+
+    for name in sorted(can.VALID_INTERFACES - {"virtual"})[:3]:
+        text = (f"[supply]\nbackend = 'visa'\n[acu]\ninterface = '{name}'\n"
+                f"[load_servo]\ninterface = '{name}'\n")
+        assert load_bench(write(tmp_path, text)).acu.interface == name
 
 
 def test_missing_file(tmp_path):

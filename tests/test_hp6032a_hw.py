@@ -16,7 +16,7 @@ def psu(request):
     address = request.config.getoption("--hw-gpib")
     if not address:
         pytest.skip("needs a real HP 6032A: pass --hw-gpib <VISA address>")
-    driver = open_hp6032a(address)
+    driver = open_hp6032a(address, visa_library=request.config.getoption("--hw-visa-library"))
     try:
         driver.error()  # drain a code left by an earlier session, so it is not blamed on us
         driver.output(False)

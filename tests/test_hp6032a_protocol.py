@@ -275,9 +275,9 @@ def test_safe_off_never_raises():
         assert psu.safe_off() is False  # ERR? unanswered: logged, not raised
     library = SimVisaLibrary()
     psu = open_hp6032a(ADDRESS, visa_library=library, timeout_ms=100)
-    psu.close()
+    psu.close()  # closes the resource manager it opened, too
+    assert psu.resource_manager is None
     assert psu.safe_off() is False  # session closed: still no exception
-    library.resource_manager.close()
 
 
 # --- limits: refused before anything is written -----------------------------------------

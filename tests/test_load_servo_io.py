@@ -101,8 +101,9 @@ def test_bus_load_is_the_one_the_dbc_states():
 
 
 def test_backend_table_and_refusals(channel):
-    assert set(BACKENDS) == {"can", "sim"}
-    with pytest.raises(ValueError, match="backend 'nidaqmx' unknown; choose one of can, sim"):
+    assert set(BACKENDS) == {"can", "canopen", "sim"}
+    with pytest.raises(ValueError,
+                       match="backend .nidaqmx. unknown; choose one of can, canopen, sim"):
         LoadIoConfig(backend="nidaqmx")
     with pytest.raises(ValueError, match=r"valve_full_scale_v must be in \(0, 10\] V"):
         LoadIoConfig(valve_full_scale_v=12.0)

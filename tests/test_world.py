@@ -153,6 +153,22 @@ def test_output_off_leaves_the_bus_unpowered():
     assert w.readback() == ports.SupplyReadback(0.0, 0.0, ports.REG_OFF)
 
 
+def test_output_off_discharges_the_bus_through_the_down_programmer():
+    w = SimWorld(keep_history=True)
+    w.program(28.0, 10.0, True)
+    w.run_for(0.1)
+    assert w.readback().v_out == pytest.approx(28.0, abs=0.01)
+    w.program(28.0, 10.0, False)
+    w.run_for(0.3)
+    h = w.history()
+    off = h["t_s"] > 0.1005
+    p = w.plant.p
+    # The sink current empties the bus capacitance at a constant rate: I_sink / C.
+    rate = np.polyfit(h["t_s"][off][5:60], h["vdc_v"][off][5:60], 1)[0]
+    assert rate == pytest.approx(-p[L.P_ISINK] / p[L.P_CBUS], rel=0.02)
+    assert w.readback().v_out < 0.5 and w.readback().regulation == ports.REG_OFF
+
+
 def test_energy_accounts_close_in_the_coupled_world():
     w = SimWorld(fidelity="switching")
     w.program(28.0, 30.0, True)

@@ -427,10 +427,13 @@ def supply_rhs(v, integ, i_bridge, vset, iset, on, p):
     A PI voltage regulator asks for a current; it is clipped to the current limit
     ``min(ISET, rating, P_max / V)`` (CC, or the 1 kW autoranging envelope) and to the
     down-programmer's small sink current (the unit cannot absorb regenerated power).
-    The bus capacitance integrates the difference with the bridge's current."""
+    The bus capacitance integrates the difference with the bridge's current. Output off
+    (OUT 0, or after an OV or foldback trip) programs 0 V and 0 A: the down-programmer
+    then discharges the bus at its sink current."""
     c = p[P_CBUS]
     if not on:
-        return -i_bridge / c, 0.0, 0.0, REG_OFF
+        vset = 0.0
+        iset = 0.0
     e = vset - v
     i_pl = min(p[P_IRATED], p[P_PMAX] / max(v, 0.5))
     i_hi = min(iset, i_pl)
@@ -449,6 +452,8 @@ def supply_rhs(v, integ, i_bridge, vset, iset, on, p):
         reg = REG_UNREG
         if dint < 0.0:
             dint = 0.0
+    if not on:
+        reg = REG_OFF
     return (i - i_bridge) / c, dint, i, reg
 
 
