@@ -33,6 +33,15 @@ class DeviceError(Exception):
     """A device did not answer or reported an error: one paragraph, exit code 4."""
 
 
+def _lazy(name: str):
+    """A command implemented in hil/cli_run.py, imported only when it runs."""
+    def call(args: argparse.Namespace) -> int:
+        from . import cli_run
+
+        return getattr(cli_run, name)(args)
+    return call
+
+
 def _bounded(name: str, lo: float, hi: float, unit: str):
     def parse(text: str) -> float:
         try:
@@ -53,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="HIL bench runtime for the landing-gear EMA. Every command runs in "
                     "simulation unless a bench configuration says otherwise.",
         epilog="Examples:\n"
+               "  hil run plans/six_case.toml\n"
+               "  hil plan check plans/six_case.toml\n"
                "  hil simulate --nz 1 --vdc 28 --direction extend\n"
                "  hil simulate --nz 3.5 --vdc 20.5 --direction extend --json\n"
                "  hil doctor\n"
@@ -61,6 +72,57 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--version", action="version", version=f"hil {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
+    bench_help = ("bench configuration TOML (default: all devices simulated; see "
+                  "benches/sim.toml and benches/example-real.toml)")
+
+    run = sub.add_parser(
+        "run", help="run a test plan on the bench (simulated unless --bench says otherwise)",
+        description="Run a plan: for each case set the supply through the HP 6032A driver "
+                    "and wait for CV, arm the load servo, command the ACU over CAN, track "
+                    "the load Nz * F_1g(x_a) with the force loop, wait for the end of "
+                    "stroke or the timeout, judge the case's criteria and unload. One MCAP "
+                    "log per run in --out (see docs/log-format.md). Ctrl-C or SIGTERM "
+                    "stops the run with the bench made safe (load off, EMA stopped, supply "
+                    "output off) and the log finished.",
+        epilog="Examples:\n  hil run plans/six_case.toml\n"
+               "  hil run plans/six_case.toml --json > summary.json\n"
+               "  hil run plans/scripted_example.py --realtime\n"
+               "Pacing: virtual (as fast as possible) is the default in simulation, real "
+               "time on hardware. Exit codes: 0 every stroke passed, 1 a stroke failed or "
+               "the run was aborted, 3 bad plan or bench file (no device touched), 4 a "
+               "device did not answer.", formatter_class=argparse.RawDescriptionHelpFormatter)
+    run.add_argument("plan", metavar="PLAN", help="plan file: .toml (data) or .py (script)")
+    run.add_argument("--bench", metavar="TOML", help=bench_help)
+    pace = run.add_mutually_exclusive_group()
+    pace.add_argument("--realtime", action="store_true",
+                      help="1 kHz ticks on the wall clock; lateness and overruns measured")
+    pace.add_argument("--virtual", action="store_true",
+                      help="ticks as fast as the CPU allows (simulation only makes sense)")
+    run.add_argument("--fidelity", choices=("switching", "averaged"),
+                     help="simulated plant fidelity (default: the bench file's, switching)")
+    run.add_argument("--out", metavar="DIR", default="logs", help="log directory (default logs/)")
+    run.add_argument("--json", action="store_true",
+                     help="print the summary as one JSON object (progress goes to stderr)")
+    run.set_defaults(func=_lazy("cmd_run"))
+
+    plan = sub.add_parser("plan", help="test plans: check one without running it")
+    psub = plan.add_subparsers(dest="plan_command", metavar="ACTION", required=True)
+    pc = psub.add_parser("check", help="validate a plan; no device is touched",
+                         description="Validate a plan file (TOML or Python script) and "
+                                     "print its cases, strokes and criteria. A bad plan "
+                                     "gets one message naming the file, the key, the bad "
+                                     "value and the allowed range; exit code 3.")
+    pc.add_argument("plan", metavar="PLAN")
+    pc.add_argument("--json", action="store_true", help="print one JSON object instead")
+    pc.set_defaults(func=_lazy("cmd_plan_check"))
+
+    lg = sub.add_parser("log", help="run logs: what is in one")
+    lsub = lg.add_subparsers(dest="log_command", metavar="ACTION", required=True)
+    li = lsub.add_parser("info", help="channels, message counts, duration, cases and verdicts",
+                         description="Summarise an MCAP run log (docs/log-format.md).")
+    li.add_argument("log", metavar="LOG")
+    li.add_argument("--json", action="store_true", help="print one JSON object instead")
+    li.set_defaults(func=_lazy("cmd_log_info"))
 
     sim = sub.add_parser(
         "simulate", help="one stroke of the plant, no bench: a quick what-if",
@@ -91,18 +153,17 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true", help="print one JSON object instead")
     sim.set_defaults(func=cmd_simulate)
 
-    bench_help = ("bench configuration TOML (default: all devices simulated; see "
-                  "benches/sim.toml and benches/example-real.toml)")
     doc = sub.add_parser(
         "doctor", help="check every device of the bench before a run",
         description="Talk to every device through the driver a run uses, without "
                     "energising anything: the supply answers ID?, STS?, ERR? and its "
-                    "readbacks; the ACU sends its 100 ms status (heartbeat) and its "
-                    "feedback streams at their DBC rates (>= 80 %% is ok); the load-servo "
-                    "I/O module sends its inputs and status. Prints one row per device.",
-        epilog="With --json: {\"devices\": [{\"name\", \"backend\", \"ok\", \"detail\"}]}. "
-               "Exit code 0 only if every device is ok, 1 otherwise, 3 for a bad bench "
-               "file.", formatter_class=argparse.RawDescriptionHelpFormatter)
+                    "readbacks; the ACU sends its 100 ms status frame and its feedback "
+                    "streams at their DBC rates (80 % of the rate or more is ok); the "
+                    "load-servo I/O module sends its inputs and status. A device that "
+                    "cannot be opened is reported as failed; the others are still checked.",
+        epilog="With --json: {\"devices\": [{\"name\", \"backend\", \"ok\", \"detail\"}], "
+               "\"ok\"}. Exit code 0 only if every device is ok, 1 if any is not, 3 for a "
+               "bad bench file.", formatter_class=argparse.RawDescriptionHelpFormatter)
     doc.add_argument("--bench", metavar="TOML", help=bench_help)
     doc.add_argument("--json", action="store_true", help="print one JSON object instead")
     doc.set_defaults(func=cmd_doctor)
@@ -249,13 +310,9 @@ def _open(args: argparse.Namespace, devices: tuple[str, ...]):
     from drivers.can_bus import CanConfigError
     from drivers.hp6032a import SupplyError
 
-    from .config import ConfigError, load_bench
     from .devices import open_bench
 
-    try:
-        cfg = load_bench(args.bench)
-    except ConfigError as exc:
-        raise InputError(str(exc)) from None
+    cfg = _load_bench(args)
     try:
         return open_bench(cfg, devices, start_monitor=False)
     except (SupplyError, CanConfigError, OSError) as exc:
@@ -264,16 +321,25 @@ def _open(args: argparse.Namespace, devices: tuple[str, ...]):
         raise DeviceError(f"cannot open the bench from {cfg.source}: {exc}") from None
 
 
-def cmd_doctor(args: argparse.Namespace) -> int:
-    from .doctor import check_bench
+def _load_bench(args: argparse.Namespace):
+    from .config import ConfigError, load_bench
 
-    with _open(args, ("supply", "acu", "load_servo")) as bench:
-        checks = check_bench(bench)
+    try:
+        return load_bench(args.bench)
+    except ConfigError as exc:
+        raise InputError(str(exc)) from None
+
+
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from .doctor import run_doctor
+
+    cfg = _load_bench(args)
+    checks = run_doctor(cfg)
     ok = all(c.ok for c in checks)
     if args.json:
         print(json.dumps({"devices": [c.as_dict() for c in checks], "ok": ok}))
     else:
-        t = Table(title=f"bench check ({bench.config.source})")
+        t = Table(title=f"bench check ({cfg.source})")
         for col in ("device", "backend", "ok", "detail"):
             t.add_column(col, overflow="fold")
         for c in checks:
@@ -297,9 +363,9 @@ def _print_supply(rep: dict) -> None:
     t = Table(title=f"{rep['id']}" + (" (simulated)" if rep["simulated"] else ""))
     t.add_column("reading")
     t.add_column("value", justify="right")
-    flags = ", ".join(rep["flags"]) or "none (output off)"
+    flags = ", ".join(rep["flags"]) or "no CV/CC (output off, tripped or unregulated)"
     for k, v in (("VSET / ISET", f"{rep['voltage_set_v']:.3f} V / {rep['current_set_a']:.3f} A"),
-                 ("VOUT / IOUT", f"{rep['voltage_v']:.3f} V / {rep['current_a']:.3f} A"),
+                 ("VOUT / IOUT", f"{rep['voltage_v']:.3f} V / {rep['current_a'] + 0.0:.3f} A"),
                  ("status", f"{flags} ({rep['status']})"),
                  ("soft limits", f"{rep['soft_limit_v']:.3f} V / {rep['soft_limit_a']:.3f} A"),
                  ("error register", str(rep["error"]))):
@@ -341,6 +407,7 @@ def cmd_supply_set(args: argparse.Namespace) -> int:
 
     def act(bench) -> None:
         psu = bench.supply
+        psu.check_setpoints(args.voltage, args.current)  # all or nothing
         if args.current is not None:
             psu.set_current(args.current)
         if args.voltage is not None:

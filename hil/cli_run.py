@@ -1,0 +1,214 @@
+"""The ``hil run``, ``hil plan check`` and ``hil log info`` commands (parsers: hil/cli.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from .cli import EXIT_FAIL, EXIT_OK, DeviceError, InputError
+
+
+def _load_plan(path: str):
+    from .plan import PlanError, load_plan
+
+    try:
+        return load_plan(path)
+    except PlanError as exc:
+        raise InputError(str(exc)) from None
+
+
+def cmd_plan_check(args: argparse.Namespace) -> int:
+    from .plan import PlanError, check_plan
+
+    try:
+        rep = check_plan(args.plan)
+    except PlanError as exc:
+        raise InputError(str(exc)) from None
+    if args.json:
+        print(json.dumps(rep))
+        return EXIT_OK
+    con = Console()
+    con.print(f"[bold]{rep['name']}[/] ({rep['kind']}, {rep['source']}): valid")
+    if rep.get("description"):
+        con.print(rep["description"])
+    if rep["kind"] == "script":
+        return EXIT_OK
+    t = Table(title=f"{rep['n_cases']} cases, {rep['n_strokes']} strokes")
+    for col in ("case", "Nz", "Vdc", "ISET", "stroke", "timeout", "criteria"):
+        t.add_column(col, overflow="fold")
+    for c in rep["cases"]:
+        for s in c["strokes"]:
+            t.add_row(c["name"], f"{c['nz']:g}", f"{c['vdc']:g} V", f"{c['current_limit_a']:g} A",
+                      s["direction"], f"{s['timeout_s']:g} s", "\n".join(s["criteria"]))
+    con.print(t)
+    return EXIT_OK
+
+
+class _Progress:
+    """Live progress per stroke: rod position as a bar, speed and force beside it."""
+
+    def __init__(self, console: Console, stroke_mm: float):
+        self.stroke_mm = stroke_mm
+        self.bar = Progress(TextColumn("{task.description:<24}"), BarColumn(),
+                            TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
+                            console=console, transient=False)
+        self.task = None
+        self.key = None
+
+    def __enter__(self):
+        self.bar.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        self.bar.__exit__(*exc)
+
+    def __call__(self, p: dict) -> None:
+        if not p["stroke"]:
+            return
+        key = (p["case"], p["stroke"])
+        if key != self.key:
+            if self.task is not None:
+                self.bar.update(self.task, completed=self.stroke_mm)
+            self.key = key
+            self.task = self.bar.add_task(f"{p['case']} {p['stroke']}", total=self.stroke_mm,
+                                          info="")
+        x = p["position_mm"] if p["stroke"] == "extend" else self.stroke_mm - p["position_mm"]
+        self.bar.update(self.task, completed=max(0.0, x), info=(
+            f"t {p['t_s']:6.2f} s  {p['speed_rpm']:7.0f} rpm  {p['force_n']:7.0f} N"))
+
+
+def _fmt(v, spec: str, unit: str = "") -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return f"{v:{spec}}{unit}"
+
+
+def _summary_rows(outcome) -> list[dict]:
+    rows = []
+    for r in outcome.results:
+        m = r.measurements
+        rows.append({"case": r.case, "nz": r.nz, "vdc": r.vdc, "direction": r.direction,
+                     "stroke_time_s": m["stroke_time_s"],
+                     "peak_phase_current_arms": m["peak_phase_current_arms"],
+                     "force_tracking_rms_pct": m["force_tracking_rms_pct"],
+                     "loop_lateness_p99_us": m["loop_lateness_p99_us"],
+                     "passed": r.passed,
+                     "failed": [j.text for j in r.judgements if not j.passed]})
+    return rows
+
+
+def print_summary(con: Console, outcome) -> None:
+    t = Table(title=f"run summary ({outcome.log_path})")
+    for col in ("case", "Nz", "Vdc", "direction", "stroke time", "peak phase I",
+                "force err RMS", "lateness p99", "verdict"):
+        t.add_column(col, justify="right" if col not in ("case", "direction", "verdict")
+                     else "left")
+    for row in _summary_rows(outcome):
+        verdict = "[green]PASS[/]" if row["passed"] else "[red]FAIL[/] " + "; ".join(
+            row["failed"])
+        t.add_row(row["case"], f"{row['nz']:g}", _fmt(row["vdc"], ".1f", " V"),
+                  row["direction"], _fmt(row["stroke_time_s"], ".2f", " s"),
+                  _fmt(row["peak_phase_current_arms"], ".1f", " A rms"),
+                  _fmt(row["force_tracking_rms_pct"], ".2f", " %"),
+                  _fmt(row["loop_lateness_p99_us"], ".0f", " us"), verdict)
+    con.print(t)
+    for c in outcome.checks:
+        con.print(("[green]" if c.passed else "[red]") + c.text)
+    tm = outcome.timing
+    if tm.get("ticks"):
+        con.print(f"loop: {tm['ticks']} ticks, lateness p50/p99/max "
+                  f"{tm['lateness_p50_us']:.0f}/{tm['lateness_p99_us']:.0f}/"
+                  f"{tm['lateness_max_us']:.0f} us, compute p50/p99/max "
+                  f"{tm['compute_p50_us']:.0f}/{tm['compute_p99_us']:.0f}/"
+                  f"{tm['compute_max_us']:.0f} us, {tm['overruns']} overruns")
+    if outcome.aborted:
+        con.print(f"[red]aborted:[/] {outcome.aborted}")
+    if outcome.safe_failures:
+        con.print("[red]making the bench safe failed:[/] " + "; ".join(outcome.safe_failures))
+    con.print(f"log: {outcome.log_path}")
+    con.print("[green]PASSED[/]" if outcome.passed else "[red]FAILED[/]")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from drivers.can_bus import CanConfigError
+    from drivers.hp6032a import SupplyError
+
+    from .cli import _load_bench
+    from .run import PlanBenchMismatch, execute
+
+    plan = _load_plan(args.plan)
+    cfg = _load_bench(args)
+    if args.fidelity:
+        cfg = replace(cfg, simulation=replace(cfg.simulation, fidelity=args.fidelity))
+    pacing = "realtime" if args.realtime else "virtual" if args.virtual else (
+        "virtual" if cfg.simulated else "realtime")
+    con = Console(stderr=args.json)
+    try:
+        if args.json:
+            outcome = execute(plan, cfg, pacing=pacing, out_dir=args.out)
+        else:
+            con.print(f"[bold]{plan.name}[/]: {plan.source} on "
+                      f"{'the simulated bench' if cfg.simulated else cfg.source}, "
+                      f"{pacing} time")
+            with _Progress(con, 233.2) as prog:
+                outcome = execute(plan, cfg, pacing=pacing, out_dir=args.out, progress=prog)
+    except PlanBenchMismatch as exc:
+        raise InputError(str(exc)) from None
+    except (SupplyError, CanConfigError, OSError) as exc:
+        raise DeviceError(str(exc)) from None
+    if args.json:
+        print(json.dumps({"plan": plan.name, "pacing": pacing, **outcome.summary(),
+                          "table": _summary_rows(outcome)}, default=_nan_null))
+    else:
+        print_summary(con, outcome)
+    return EXIT_OK if outcome.passed else EXIT_FAIL
+
+
+def _nan_null(v):
+    return None
+
+
+def cmd_log_info(args: argparse.Namespace) -> int:
+    from .runlog import read_log
+
+    try:
+        info = read_log(args.log)
+    except FileNotFoundError:
+        raise InputError(f"{args.log}: no such file") from None
+    except ValueError as exc:
+        raise InputError(f"{args.log}: {exc}") from None
+    data = info.as_dict() if hasattr(info, "as_dict") else info.__dict__
+    if args.json:
+        print(json.dumps(data, default=str))
+        return EXIT_OK
+    con = Console()
+    con.print(f"[bold]{args.log}[/]" + ("" if info.complete else
+                                         "  [red](incomplete: no summary; see hil log recover)"))
+    con.print(f"duration {info.duration_s:.3f} s")
+    t = Table(title="channels")
+    for col in ("topic", "schema", "messages"):
+        t.add_column(col)
+    for ch in info.channels:
+        t.add_row(ch.topic, ch.schema, str(ch.message_count))
+    con.print(t)
+    v = Table(title="strokes")
+    for col in ("case", "stroke", "verdict", "failed"):
+        v.add_column(col)
+    for msg in info.verdicts:
+        failed = [k for k, m in msg["measurements"].items() if not m["passed"]]
+        v.add_row(msg["case"], msg["stroke"], "PASS" if msg["passed"] else "FAIL",
+                  ", ".join(failed))
+    con.print(v)
+    return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit("use the hil command")

@@ -1,0 +1,108 @@
+"""Force control of the hydraulic load servo, at the bench loop's rate.
+
+``F_dem = Nz * F_1g(x_a)`` is what the landing-gear kinematics ask for at the rod
+position (seed 000 section 3.1, Fig. 1): + is tensile on the EMA rod, so the load aids an
+extension and opposes a retraction. The controller is PI on the force error plus a
+feed-forward of the rod velocity: an EMA moving at full speed sweeps the cylinder at
+~35 mm/s, and with the oil column's stiffness (~1e7 N/m) that is ~3.5e5 N/s of force the
+valve must let through. The feed-forward supplies that flow, ``x_v = A v / (K_v
+sqrt(dp))``, with the valve's pressure drop corrected for the load pressure (a loaded
+cylinder leaves less drop across the metering land feeding it). The PI then only has to
+correct what the flow model gets wrong. Anti-windup: the integral stops while the valve
+command is saturated in the direction of the error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ForceControlConfig:
+    """Gains and the load servo's nominal hydraulics (for the feed-forward).
+
+    Defaults are tuned on the shipped servo model (sim_targets/ema/params.toml,
+    [load_servo]); a real bench enters its own servo's values in the bench file.
+    """
+
+    kp: float = 6.0e-5  # valve command per N of force error
+    ki: float = 3.0e-3  # valve command per N*s
+    kff: float = 1.0  # feed-forward weight (1 = the flow model as is, 0 = off)
+    piston_area: float = 6.4e-4  # [m^2]
+    valve_flow_gain: float = 8.91e-8  # K_v at full travel [m^3/s/sqrt(Pa)] per land
+    supply_pressure: float = 210e5  # [Pa]
+    tank_pressure: float = 1e5  # [Pa]
+    valve_limit: float = 1.0  # |valve command| limit (normalised spool travel)
+
+    RULES = {"kp": (float, 0.0, 1.0), "ki": (float, 0.0, 100.0), "kff": (float, 0.0, 2.0),
+             "piston_area": (float, 1e-6, 1.0), "valve_flow_gain": (float, 1e-12, 1e-3),
+             "supply_pressure": (float, 1e5, 1e8), "tank_pressure": (float, 0.0, 1e7),
+             "valve_limit": (float, 0.01, 1.0)}
+
+
+class ForceController:
+    """PI + velocity feed-forward, one call per loop tick of ``dt`` [s]."""
+
+    def __init__(self, cfg: ForceControlConfig, dt: float):
+        self.cfg = cfg
+        self.dt = dt
+        self.integral = 0.0  # [valve command]
+        self.saturated = False
+        self.last_ff = 0.0
+
+    def reset(self) -> None:
+        self.integral = 0.0
+        self.saturated = False
+
+    def feed_forward(self, v_rod: float, f_meas: float) -> float:
+        """Valve command that passes the flow ``A v_rod`` [m/s] at the present load [N]."""
+        c = self.cfg
+        if v_rod == 0.0:
+            return 0.0
+        # Extending (v > 0) fills chamber A from P: its land sees ps - pA; with a
+        # double-rod cylinder pA - pB = F / A and pA + pB ~ ps + pt, so the drop is
+        # (ps - pt - F/A) / 2 (and with the other sign for a retraction).
+        p_load = f_meas / c.piston_area
+        drop = 0.5 * (c.supply_pressure - c.tank_pressure - math.copysign(p_load, v_rod))
+        drop = max(drop, 0.05 * (c.supply_pressure - c.tank_pressure))  # near stall
+        return c.kff * c.piston_area * v_rod / (c.valve_flow_gain * math.sqrt(drop))
+
+    def update(self, f_dem: float, f_meas: float, v_rod: float) -> float:
+        """Valve command for demand ``f_dem`` [N], load cell ``f_meas`` [N] and rod
+        velocity ``v_rod`` [m/s] (+ extending)."""
+        c = self.cfg
+        e = f_dem - f_meas
+        ff = self.feed_forward(v_rod, f_meas)
+        self.last_ff = ff
+        u = c.kp * e + self.integral + ff
+        lim = c.valve_limit
+        u_sat = min(max(u, -lim), lim)
+        self.saturated = u_sat != u
+        # Conditional integration: hold the integral while saturated the same way.
+        if not self.saturated or (u > lim) != (e > 0.0):
+            self.integral += c.ki * e * self.dt
+            self.integral = min(max(self.integral, -lim), lim)
+        return u_sat
+
+
+class ForceDemand:
+    """``F_dem(x_a) = Nz * F_1g(x_a)`` from the landing-gear kinematics [N, + tensile]."""
+
+    def __init__(self, x_m: np.ndarray, f1g_n: np.ndarray):
+        self.x = np.asarray(x_m, dtype=float)
+        self.f1g = np.asarray(f1g_n, dtype=float)
+
+    @classmethod
+    def from_params(cls, prm) -> ForceDemand:
+        s = prm.kinematics.sample()
+        return cls(s["x"], s["f1g"])
+
+    def __call__(self, nz: float, x_a: float) -> float:
+        return nz * float(np.interp(x_a, self.x, self.f1g))
+
+    @property
+    def stroke(self) -> float:
+        return float(self.x[-1])

@@ -1,0 +1,460 @@
+"""Test plans as data: cases, strokes and their declared pass/fail criteria.
+
+A plan says *what* to run and how to judge it; the runner (:mod:`hil.runner`) is the
+engine that runs it, as in Bluesky, and each stroke carries its limits beside it, as an
+OpenHTF phase carries its measurements. The measurement vocabulary, :class:`Limit` and
+:class:`Judgement` live in :mod:`hil.criteria` and are re-exported here.
+
+A plan file is either TOML data (``*.toml``) or a Python script (``*.py``).
+
+TOML plan format::
+
+    [plan]
+    name = "six-case"            # required; letters, digits, "_", "-", "." (log names)
+    description = "..."          # optional
+    settle_s = 0.5               # optional (default 0.5): wait after the supply reaches
+                                 # CV before each stroke [s], 0..60
+
+    [defaults]                   # optional; every key may also be set per case
+    current_limit_a = 30.0       # supply ISET [A], 0 < I <= 50
+    stroke_timeout_s = 40.0      # a stroke not at its end stop by then is stopped [s],
+                                 # 0 < t <= 600
+    strokes = ["extend", "retract"]   # the default: one extension, then one retraction
+
+    [defaults.criteria]          # limits for every stroke of every case
+    completed = { equals = 1 }
+    force_tracking_rms_pct = { max = 3.0 }
+
+    [[case]]                     # one table per case, run in file order
+    name = "nominal"             # required, unique
+    nz = 1.0                     # required: vertical load factor, 0 < Nz <= 10
+    vdc = 28.0                   # required: supply voltage [V], 0 < V <= 60 (HP 6032A)
+    current_limit_a = 30.0       # required here unless given in [defaults]
+    stroke_timeout_s = 40.0      # required here unless given in [defaults]
+    strokes = ["extend"]         # optional: overrides [defaults].strokes
+    [case.criteria]              # merged over [defaults.criteria], case wins per key
+    stroke_time_s = { max = 9.0 }
+    stroke_mm = { min = 230, max = 236 }
+    peak_phase_current_arms = [  # a list: one limit per direction of stroke
+        { max = 12.0, direction = "extend" },
+        { max = 8.0, direction = "retract" },
+    ]
+
+A limit is ``{ min = .. }``, ``{ max = .. }``, ``{ min = .., max = .. }`` (bounds
+inclusive) or ``{ equals = .. }`` (sugar for min = max), with an optional
+``direction = "extend" | "retract"`` restricting it to strokes of that direction. The
+key is a measurement name of :data:`MEASUREMENTS`. A case's entry for a measurement
+replaces the default entry for it as a whole (a list included).
+
+Script plan format: a ``.py`` file defining ``def run(bench) -> None`` (called by the
+runner with its bench API object) and optionally ``NAME`` and ``DESCRIPTION`` strings.
+Loading it executes the module body only, in a module of its own; ``sys.path`` is not
+changed, so a script imports installed packages (``hil``, ``drivers``...) but not its
+neighbours.
+
+Every problem with a plan file is a :class:`PlanError` naming the file, the key path
+(e.g. ``[[case]] #3 "critical-low".vdc``), the bad value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import inspect
+import itertools
+import math
+import re
+import sys
+import tomllib
+import traceback
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .criteria import MEASUREMENTS, Judgement, Limit, Measurement, judge_all
+
+__all__ = ["MEASUREMENTS", "DIRECTIONS", "Case", "Judgement", "Limit", "Measurement", "Plan",
+           "PlanError", "ScriptPlan", "Stroke", "check_plan", "load_plan"]
+
+DIRECTIONS = ("extend", "retract")
+DEFAULT_SETTLE_S = 0.5  # s: long enough for the 6032A's CV loop to settle on the bus
+NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # names end up in log file names
+
+
+class PlanError(ValueError):
+    """A plan file is unreadable, not valid TOML/Python, or breaks a rule of the format."""
+
+
+@dataclass(frozen=True)
+class Stroke:
+    """One move of a case: ``direction`` is ``"extend"`` (gear down) or ``"retract"``;
+    ``timeout_s`` [s] from the move command; ``limits`` judge it (already filtered to
+    this direction)."""
+
+    direction: str
+    timeout_s: float
+    limits: tuple[Limit, ...]
+
+    def judge(self, values: Mapping[str, float]) -> tuple[Judgement, ...]:
+        """Judge the stroke's measured ``values`` (name -> value; missing = fail)."""
+        return judge_all(self.limits, values)
+
+
+@dataclass(frozen=True)
+class Case:
+    """One operating condition: load factor ``nz`` (x F_1g), supply ``vdc`` [V] and its
+    current limit ``current_limit_a`` [A], and the strokes run at it in order."""
+
+    name: str
+    nz: float
+    vdc: float
+    current_limit_a: float
+    strokes: tuple[Stroke, ...]
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A validated TOML plan. ``text`` is the file exactly as parsed (for the run log);
+    ``settle_s`` [s] is the wait after the supply reaches CV before each stroke."""
+
+    name: str
+    description: str
+    source: Path
+    text: str
+    cases: tuple[Case, ...]
+    settle_s: float
+
+    @property
+    def n_strokes(self) -> int:
+        return sum(len(c.strokes) for c in self.cases)
+
+    def case(self, name: str) -> Case:
+        for c in self.cases:
+            if c.name == name:
+                return c
+        raise KeyError(f"plan {self.name!r} has no case {name!r}; cases: "
+                       f"{', '.join(c.name for c in self.cases)}")
+
+
+@dataclass(frozen=True)
+class ScriptPlan:
+    """A validated Python plan: ``run(bench)`` does the whole plan through the bench API.
+    ``text`` is the source exactly as executed."""
+
+    name: str
+    description: str
+    source: Path
+    text: str
+    run: Callable[[Any], None]
+
+
+# Numeric keys: (low, high, low inclusive, unit, meaning). High bounds are inclusive.
+_NUMBERS: dict[str, tuple[float, float, bool, str, str]] = {
+    "nz": (0.0, 10.0, False, "", "vertical load factor"),
+    "vdc": (0.0, 60.0, False, "V", "supply voltage (the HP 6032A's range)"),
+    "current_limit_a": (0.0, 50.0, False, "A", "supply current limit ISET"),
+    "stroke_timeout_s": (0.0, 600.0, False, "s", "stroke timeout"),
+    "settle_s": (0.0, 60.0, True, "s", "settling wait before a stroke"),
+}
+_TOP_KEYS = ("plan", "defaults", "case")
+_PLAN_KEYS = ("name", "description", "settle_s")
+_DEFAULT_KEYS = ("current_limit_a", "stroke_timeout_s", "strokes", "criteria")
+_CASE_KEYS = ("name", "nz", "vdc", "current_limit_a", "stroke_timeout_s", "strokes",
+              "criteria")
+_LIMIT_KEYS = ("min", "max", "equals", "direction")
+
+
+def _allowed(key: str) -> str:
+    lo, hi, lo_incl, unit, _ = _NUMBERS[key]
+    return f"{lo:g} {'<=' if lo_incl else '<'} {key} <= {hi:g}{' ' + unit if unit else ''}"
+
+
+def _type_name(value: Any) -> str:
+    return {bool: "a boolean", str: "a string", int: "an integer", float: "a number",
+            list: "an array", dict: "a table"}.get(type(value), type(value).__name__)
+
+
+class _Reader:
+    """Validation helpers bound to one file, so every message starts with its name."""
+
+    def __init__(self, source: str):
+        self.source = source
+
+    def fail(self, msg: str) -> PlanError:
+        return PlanError(f"{self.source}: {msg}")
+
+    def table(self, where: str, value: Any) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise self.fail(f"{where} must be a table, got {_type_name(value)} {value!r}")
+        return value
+
+    def known(self, where: str, table: dict[str, Any], keys: tuple[str, ...]) -> None:
+        """Refuse a key not in ``keys`` (``where`` = "" for the top level)."""
+        for key in table:
+            if key not in keys:
+                what = f"key {where}.{key}" if where else f"top-level key {key}"
+                raise self.fail(f"unknown {what}; known keys: {', '.join(keys)}")
+
+    def number(self, where: str, value: Any, what: str = "a number") -> float:
+        # bool is an int subclass in Python: `nz = true` must not read as Nz 1.
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise self.fail(f"{where} must be {what}, got {_type_name(value)} {value!r}")
+        if not math.isfinite(value):
+            raise self.fail(f"{where} = {value!r} must be finite ({what})")
+        return float(value)
+
+    def ranged(self, where: str, key: str, value: Any) -> float:
+        v = self.number(where, value, f"a number with {_allowed(key)}")
+        lo, hi, lo_incl, _, _ = _NUMBERS[key]
+        if not ((v >= lo if lo_incl else v > lo) and v <= hi):
+            raise self.fail(f"{where} = {value!r} is out of range; allowed {_allowed(key)}")
+        return v
+
+    def name(self, where: str, value: Any) -> str:
+        if not isinstance(value, str) or not NAME_RE.fullmatch(value):
+            raise self.fail(f"{where} = {value!r} is not a valid name; use 1-64 letters, "
+                            "digits, '_', '-' or '.', starting with a letter or digit")
+        return value
+
+    def text(self, where: str, value: Any) -> str:
+        if not isinstance(value, str):
+            raise self.fail(f"{where} must be a string, got {_type_name(value)} {value!r}")
+        return value
+
+    def directions(self, where: str, value: Any) -> tuple[str, ...]:
+        allowed = " or ".join(map(repr, DIRECTIONS))
+        if not isinstance(value, list) or not value:
+            raise self.fail(f"{where} must be a non-empty array of {allowed}, got "
+                            f"{_type_name(value)} {value!r}")
+        for i, d in enumerate(value):
+            if d not in DIRECTIONS:
+                raise self.fail(f"{where}[{i}] = {d!r} is not a direction; allowed {allowed}")
+        return tuple(value)
+
+    def limit(self, where: str, meas: Measurement, entry: Any) -> Limit:
+        if not isinstance(entry, dict):
+            raise self.fail(f"{where} must be a table such as {{ max = 12.0 }}, "
+                            f"{{ min = 200, max = 240 }} or {{ equals = 1 }}, got "
+                            f"{_type_name(entry)} {entry!r}")
+        self.known(where, entry, _LIMIT_KEYS)
+        b = {k: self.number(f"{where}.{k}", entry[k]) for k in ("min", "max", "equals")
+             if k in entry}
+        if "equals" in b and ("min" in b or "max" in b):
+            raise self.fail(f"{where}: give either equals or min/max, not both")
+        if not b:
+            raise self.fail(f"{where} sets no bound; give min, max or equals")
+        low, high = (b["equals"], b["equals"]) if "equals" in b else (b.get("min"),
+                                                                       b.get("max"))
+        if low is not None and high is not None and low > high:
+            raise self.fail(f"{where}: min = {low:g} > max = {high:g}; min must not "
+                            "exceed max")
+        if meas.kind == "bool":
+            for k, v in b.items():
+                if v not in (0.0, 1.0):
+                    raise self.fail(f"{where}.{k} = {v:g}, but {meas.name} is 0 or 1 "
+                                    "(1 = true)")
+        direction = entry.get("direction")
+        if direction is not None and direction not in DIRECTIONS:
+            raise self.fail(f"{where}.direction = {direction!r} is not a direction; "
+                            f"allowed {' or '.join(map(repr, DIRECTIONS))}")
+        return Limit(meas.name, low, high, direction)
+
+    def criteria(self, where: str, value: Any) -> dict[str, tuple[Limit, ...]]:
+        """``where`` names the table, e.g. ``[defaults.criteria]``."""
+        out: dict[str, tuple[Limit, ...]] = {}
+        for key, entry in self.table(where, value).items():
+            kw = f"{where}.{key}"
+            meas = MEASUREMENTS.get(key)
+            if meas is None:
+                raise self.fail(f"unknown measurement {kw}; allowed: "
+                                f"{', '.join(MEASUREMENTS)}")
+            entries = entry if isinstance(entry, list) else [entry]
+            if not entries:
+                raise self.fail(f"{kw} is an empty array; give at least one limit")
+            limits = tuple(self.limit(f"{kw}[{i}]" if isinstance(entry, list) else kw,
+                                      meas, e) for i, e in enumerate(entries))
+            for d in DIRECTIONS:
+                if sum(lim.applies_to(d) for lim in limits) > 1:
+                    raise self.fail(f"{kw}: more than one limit applies to {d} strokes; "
+                                    "give each limit its own direction")
+            out[key] = limits
+        return out
+
+
+def _case(r: _Reader, n: int, raw: Any, defaults: dict[str, Any],
+          default_criteria: dict[str, tuple[Limit, ...]]) -> Case:
+    where = f"[[case]] #{n}"
+    tab = r.table(where, raw)
+    if "name" not in tab:
+        raise r.fail(f"missing key {where}.name (a unique case name)")
+    name = r.name(f"{where}.name", tab["name"])
+    where = f'{where} "{name}"'
+    r.known(where, tab, _CASE_KEYS)
+    vals: dict[str, float] = {}
+    for key in ("nz", "vdc", "current_limit_a", "stroke_timeout_s"):
+        if key in tab:
+            vals[key] = r.ranged(f"{where}.{key}", key, tab[key])
+        elif key in defaults:
+            vals[key] = defaults[key]
+        else:
+            also = " (or in [defaults])" if key in _DEFAULT_KEYS else ""
+            raise r.fail(f"missing key {where}.{key}{also}: the {_NUMBERS[key][4]}, a "
+                         f"number with {_allowed(key)}")
+    directions = (r.directions(f"{where}.strokes", tab["strokes"]) if "strokes" in tab
+                  else defaults["strokes"])
+    merged = dict(default_criteria)
+    if "criteria" in tab:
+        merged.update(r.criteria(f"{where}.criteria", tab["criteria"]))
+    strokes = tuple(
+        Stroke(d, vals["stroke_timeout_s"],
+               tuple(lim for lims in merged.values() for lim in lims if lim.applies_to(d)))
+        for d in directions)
+    return Case(name, vals["nz"], vals["vdc"], vals["current_limit_a"], strokes)
+
+
+def _parse_toml(source: str, path: Path, text: str) -> Plan:
+    r = _Reader(source)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:  # its message carries "(at line L, column C)"
+        raise r.fail(f"not valid TOML: {exc}") from None
+    r.known("", doc, _TOP_KEYS)
+    if "plan" not in doc:
+        raise r.fail("missing table [plan] (with at least name = \"...\")")
+    head = r.table("[plan]", doc["plan"])
+    r.known("[plan]", head, _PLAN_KEYS)
+    if "name" not in head:
+        raise r.fail("missing key [plan].name (the plan's name, used in log file names)")
+    name = r.name("[plan].name", head["name"])
+    description = r.text("[plan].description", head.get("description", ""))
+    settle = (r.ranged("[plan].settle_s", "settle_s", head["settle_s"])
+              if "settle_s" in head else DEFAULT_SETTLE_S)
+
+    dtab = r.table("[defaults]", doc.get("defaults", {}))
+    r.known("[defaults]", dtab, _DEFAULT_KEYS)
+    defaults: dict[str, Any] = {k: r.ranged(f"[defaults].{k}", k, dtab[k])
+                                for k in ("current_limit_a", "stroke_timeout_s") if k in dtab}
+    defaults["strokes"] = (r.directions("[defaults].strokes", dtab["strokes"])
+                           if "strokes" in dtab else DIRECTIONS)
+    default_criteria = (r.criteria("[defaults.criteria]", dtab["criteria"])
+                        if "criteria" in dtab else {})
+
+    raw_cases = doc.get("case", [])
+    if isinstance(raw_cases, dict):  # written [case] instead of [[case]]
+        raise r.fail("[case] must be an array of tables: write [[case]] for each case")
+    if not isinstance(raw_cases, list) or not raw_cases:
+        raise r.fail("the plan has no cases; add at least one [[case]] table")
+    cases: list[Case] = []
+    seen: dict[str, int] = {}
+    for n, raw in enumerate(raw_cases, start=1):
+        case = _case(r, n, raw, defaults, default_criteria)
+        if case.name in seen:
+            raise r.fail(f'duplicate case name [[case]] #{n}.name = "{case.name}" (also '
+                         f"[[case]] #{seen[case.name]}); case names must be unique")
+        seen[case.name] = n
+        cases.append(case)
+    return Plan(name, description, path, text, tuple(cases), settle)
+
+
+_script_ids = itertools.count(1)
+
+
+def _exception_line(exc: BaseException, path: str) -> str:
+    """``line N: Type: message`` for an exception raised while executing ``path``."""
+    last = traceback.format_exception_only(type(exc), exc)[-1].strip()
+    lineno = getattr(exc, "lineno", None) if isinstance(exc, SyntaxError) else None
+    for frame in traceback.extract_tb(exc.__traceback__):
+        if frame.filename == path:
+            lineno = frame.lineno  # the deepest line of the script itself
+    return f"line {lineno}: {last}" if lineno else last
+
+
+def _parse_script(source: str, path: Path, text: str) -> ScriptPlan:
+    r = _Reader(source)
+    stem = re.sub(r"\W", "_", path.stem)
+    modname = f"_hil_plan_script_{next(_script_ids)}_{stem}"  # unique: no clash, no reuse
+    spec = importlib.util.spec_from_file_location(modname, path)
+    if spec is None:
+        raise r.fail("cannot be imported as a Python module")
+    module = importlib.util.module_from_spec(spec)
+    # Compile the text we read (not the file again) so the logged text is what ran.
+    # The module sits in sys.modules only while its body runs (dataclasses and pickling
+    # inside the body look it up there), then is removed: loading leaves nothing behind.
+    sys.modules[modname] = module
+    try:
+        exec(compile(text, str(path), "exec"), module.__dict__)
+    except (Exception, SystemExit) as exc:
+        raise r.fail(f"plan script failed to import: {_exception_line(exc, str(path))}"
+                     ) from None
+    finally:
+        sys.modules.pop(modname, None)
+
+    run = module.__dict__.get("run")
+    if run is None:
+        raise r.fail("plan script defines no run(bench) function")
+    if not callable(run):
+        raise r.fail(f"run must be a function run(bench), got {_type_name(run)} {run!r}")
+    if inspect.iscoroutinefunction(run) or inspect.isgeneratorfunction(run):
+        raise r.fail("run must be a plain function: the runner calls run(bench) and "
+                     "expects it to do the whole plan before returning (no async, no yield)")
+    try:
+        inspect.signature(run).bind(object())
+    except TypeError:
+        raise r.fail(f"run must take exactly one argument (the bench); it is "
+                     f"run{inspect.signature(run)}") from None
+    except ValueError:  # no signature available (a C callable): trust it
+        pass
+    name = (r.name("NAME", module.__dict__["NAME"]) if "NAME" in module.__dict__
+            else path.stem)
+    description = r.text("DESCRIPTION", module.__dict__.get("DESCRIPTION", ""))
+    return ScriptPlan(name, description, path, text, run)
+
+
+def load_plan(path: str | Path) -> Plan | ScriptPlan:
+    """Read and validate a plan file: ``*.toml`` gives a :class:`Plan`, ``*.py`` a
+    :class:`ScriptPlan`. Raises :class:`PlanError` (never anything else) on any fault."""
+    p = Path(path)
+    source = str(path)
+    if p.suffix not in (".toml", ".py"):
+        raise PlanError(f"{source}: unknown plan type {p.suffix or '(no suffix)'!r}; a plan "
+                        "is a .toml data file or a .py script")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise PlanError(f"{source}: plan file not found") from None
+    except IsADirectoryError:
+        raise PlanError(f"{source}: is a directory, not a plan file") from None
+    except UnicodeDecodeError as exc:
+        raise PlanError(f"{source}: not UTF-8 text ({exc.reason} at byte {exc.start})"
+                        ) from None
+    except OSError as exc:
+        raise PlanError(f"{source}: cannot read plan file: {exc.strerror or exc}") from None
+    if p.suffix == ".py":
+        return _parse_script(source, p, text)
+    return _parse_toml(source, p, text)
+
+
+def check_plan(path: str | Path) -> dict[str, Any]:
+    """Validate a plan and summarise it as plain (JSON-ready) data for ``hil plan check``.
+
+    A TOML plan gives ``kind = "data"``, name, description, source, ``settle_s`` [s],
+    ``n_cases``, ``n_strokes`` and per case its nz, vdc [V], current_limit_a [A] and
+    strokes (direction, timeout_s [s], criteria as text). A script gives ``kind =
+    "script"`` with ``n_cases``/``n_strokes``/``cases`` = None: it decides them as it runs.
+    Raises :class:`PlanError` for an invalid plan.
+    """
+    plan = load_plan(path)
+    if isinstance(plan, ScriptPlan):
+        return {"kind": "script", "name": plan.name, "description": plan.description,
+                "source": str(plan.source), "n_cases": None, "n_strokes": None,
+                "cases": None}
+    return {
+        "kind": "data", "name": plan.name, "description": plan.description,
+        "source": str(plan.source), "settle_s": plan.settle_s,
+        "n_cases": len(plan.cases), "n_strokes": plan.n_strokes,
+        "cases": [{
+            "name": c.name, "nz": c.nz, "vdc": c.vdc, "current_limit_a": c.current_limit_a,
+            "strokes": [{"direction": s.direction, "timeout_s": s.timeout_s,
+                         "criteria": [lim.text for lim in s.limits]} for s in c.strokes],
+        } for c in plan.cases],
+    }

@@ -1,0 +1,146 @@
+"""``hil run``: one plan on the bench, one MCAP log, a summary an engineer can trust.
+
+Order of events: validate the plan and the bench file, check every case's setpoints
+against the bench envelope (nothing is opened before that), open the devices, open the
+log, run the plan through :class:`~hil.runner.BenchSession`, and whatever happens
+(a failed stroke, a trip, Ctrl-C, SIGTERM) make the bench safe and finish the log.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import __version__
+from .config import BenchConfig
+from .force_control import ForceDemand
+from .runner import BenchSession, RunAborted, SignalAbort, run_plan
+
+
+class PlanBenchMismatch(ValueError):
+    """A case asks for a setpoint outside the bench envelope (nothing was opened)."""
+
+
+@dataclass
+class RunOutcome:
+    log_path: Path
+    results: list = field(default_factory=list)  # StrokeResult
+    checks: list = field(default_factory=list)  # Judgement of script checks
+    timing: dict = field(default_factory=dict)
+    aborted: str = ""  # why the run stopped early ("" = it did not)
+    safe_failures: list[str] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return (not self.aborted and bool(self.results or self.checks)
+                and all(r.passed for r in self.results) and all(c.passed for c in self.checks))
+
+    def summary(self) -> dict:
+        return {"log": str(self.log_path), "passed": self.passed, "aborted": self.aborted,
+                "strokes": [r.as_dict() for r in self.results],
+                "checks": [c.as_dict() for c in self.checks], "timing": self.timing,
+                "safe_failures": self.safe_failures}
+
+
+def check_envelope(plan, cfg: BenchConfig) -> None:
+    """Every case's Vdc and current limit inside the bench envelope, before any device."""
+    s = cfg.supply
+    for case in getattr(plan, "cases", ()):
+        if not s.v_min <= case.vdc <= s.v_max:
+            raise PlanBenchMismatch(
+                f"{plan.source}: case {case.name!r} asks for Vdc {case.vdc:g} V, outside the "
+                f"bench envelope {s.v_min:g}..{s.v_max:g} V ([supply] of {cfg.source})")
+        if not 0.0 < case.current_limit_a <= s.i_max:
+            raise PlanBenchMismatch(
+                f"{plan.source}: case {case.name!r} asks for a {case.current_limit_a:g} A "
+                f"current limit, above the bench's {s.i_max:g} A ([supply] of {cfg.source})")
+
+
+def log_name(plan_name: str, now: float | None = None) -> str:
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(now))
+    safe = "".join(c if c.isalnum() or c in "-_" else "-" for c in plan_name) or "plan"
+    return f"{stamp}_{safe}.mcap"
+
+
+def _metadata(plan, cfg: BenchConfig, prm, pacing: str) -> dict[str, dict[str, str]]:
+    return {
+        "plan": {"name": plan.name, "source": str(plan.source),
+                 "description": plan.description or ""},
+        "bench": {"config": json.dumps(cfg.as_dict()), "simulated": str(cfg.simulated)},
+        "parameters": {"source": prm.source,
+                       "values": json.dumps({f"{s}.{k}": v for (s, k), v in
+                                             sorted(prm.values.items())})},
+        "software": {"name": "ema-hil", "version": __version__,
+                     "python": platform.python_version()},
+        # The simulation has no random numbers; the seed is recorded for the day it has.
+        "seed": {"seed": "0", "deterministic": str(cfg.simulated)},
+        "pacing": {"pacing": pacing},
+    }
+
+
+def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | Path = "logs",
+            progress=None, rate_hz: float = 1000.0) -> RunOutcome:
+    """Run ``plan`` (a loaded TOML or script plan) on the bench ``cfg``."""
+    from sim_targets.ema import load
+
+    from .devices import open_bench
+    from .runlog import RunLog
+
+    check_envelope(plan, cfg)
+    prm = load(cfg.simulation.params or None)  # the EMA data and the landing-gear geometry
+    out = Path(out_dir) / log_name(plan.name)
+    attachments = [(Path(plan.source).name, plan.text.encode(), "text/plain"),
+                   (Path(prm.source).name, Path(prm.source).read_bytes(), "application/toml")]
+    if cfg.source and Path(cfg.source).is_file():
+        attachments.append((Path(cfg.source).name, Path(cfg.source).read_bytes(),
+                            "application/toml"))
+    outcome = RunOutcome(out)
+    bench = open_bench(cfg)
+    try:
+        with RunLog(out, start_epoch_ns=time.time_ns(),
+                    metadata=_metadata(plan, cfg, prm, pacing),
+                    attachments=attachments) as log:
+            session = BenchSession(bench, log, demand=ForceDemand.from_params(prm),
+                                   kx=float(_kx(prm)), pacing=pacing, rate_hz=rate_hz,
+                                   progress=progress)
+            log.event(0.0, 2, f"run of {plan.name} ({'simulation' if cfg.simulated else 'bench'}"
+                              f", {pacing} time)")
+            try:
+                with SignalAbort(session):
+                    if hasattr(plan, "run"):
+                        plan.run(session)  # a scripted plan
+                    else:
+                        run_plan(session, plan)
+            except (RunAborted, KeyboardInterrupt) as exc:
+                outcome.aborted = str(exc) or "interrupted"
+            except Exception as exc:  # a trip, a device error: safe first, then report
+                outcome.aborted = f"{type(exc).__name__}: {exc}"
+            finally:
+                outcome.safe_failures = session.safe()
+                # A few ticks so the safe state reaches the devices and the log.
+                session.abort_requested.clear()
+                try:
+                    session.wait(0.05)
+                except Exception:  # the link that tripped may be the one that is dead
+                    pass
+                if outcome.aborted:
+                    log.event(session.t, 4, f"run aborted: {outcome.aborted}; bench made "
+                                            "safe (load off, EMA stopped, supply output off)")
+                outcome.results = session.results
+                outcome.checks = session.checks
+                outcome.timing = session.timing.summary()
+                log.event(session.t, 2 if outcome.passed else 3,
+                          f"run {'PASSED' if outcome.passed else 'FAILED'}: "
+                          f"{sum(r.passed for r in outcome.results)}/{len(outcome.results)} "
+                          "strokes passed")
+    finally:
+        bench.close()
+    return outcome
+
+
+def _kx(prm) -> float:
+    return prm["transmission", "screw_lead"] / (2.0 * math.pi * prm["transmission", "gear_ratio"])

@@ -1,0 +1,421 @@
+"""The runner: a plan's cases on the bench, through the drivers, into one run log.
+
+:class:`BenchSession` is the bench API that plans use, scripted or TOML alike:
+``supply(vdc, current_limit_a)``, ``stroke(direction, nz, ...)``, ``wait(s)``,
+``check(name, value, ...)``, ``safe()``. Each call runs the bench loop (:mod:`hil.loop`)
+until its phase is over; every tick the loop reads the ACU and the load servo, checks the
+interlocks, closes the force loop, commands the valve and logs. A TOML plan is turned
+into those same calls (:func:`run_plan`), so both kinds run through one runner and land
+in one log.
+
+A stroke, as on the bench of seed 000 section 3:
+
+1. **arm**: close the servo's bypass and ramp the force demand in to ``Nz * F_1g(x_a)``
+   with the EMA braked;
+2. **move**: command the ACU over CAN, track the load, until the ACU reports the end of
+   stroke (brake on) or the timeout;
+3. **judge**: reduce the stroke's ticks to its measurements, judge the declared limits;
+4. **unload**: ramp the demand out and open the bypass.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from drivers.acu import AcuCmd, AcuMode, AcuStatus, DriveMode
+from drivers.hp6032a import Status
+
+from .criteria import Limit, judge_all
+from .force_control import ForceControlConfig, ForceController, ForceDemand
+from .interlocks import Interlock, Reading, Trip, default_interlocks
+from .loop import Loop, TickTiming, TimingStats
+
+RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+ARM_S = 0.3  # force ramp-in with the EMA braked [s]
+UNLOAD_S = 0.3  # force ramp-out after the stroke [s]
+END_SETTLE_S = 0.1  # after the brake engages, before judging [s]
+SUPPLY_TIMEOUT_S = 5.0  # for the supply to reach CV at its setpoint [s]
+CV_TOLERANCE = 0.01  # |VOUT - VSET| / VSET that counts as settled
+
+
+class RunAborted(RuntimeError):
+    """The operator stopped the run (Ctrl-C, SIGTERM) or a phase could not finish."""
+
+
+@dataclass
+class StrokeResult:
+    case: str
+    direction: str
+    nz: float
+    vdc: float
+    measurements: dict[str, float]
+    judgements: list = field(default_factory=list)  # plan.Judgement
+
+    @property
+    def passed(self) -> bool:
+        return all(j.passed for j in self.judgements)
+
+    def as_dict(self) -> dict:
+        return {"case": self.case, "direction": self.direction, "nz": self.nz,
+                "vdc": self.vdc, "passed": self.passed, "measurements": self.measurements,
+                "judgements": [j.as_dict() for j in self.judgements]}
+
+
+class _StrokeTrace:
+    """Per-tick samples of one stroke (what its measurements are computed from)."""
+
+    NAMES = ("t", "position_m", "speed_rpm", "speed_demand_rpm", "irms", "vdc", "idc",
+             "drive", "demand_n", "actual_n", "moving")
+
+    def __init__(self):
+        self.cols: dict[str, list[float]] = {n: [] for n in self.NAMES}
+        self.supply_v: list[float] = []
+        self.supply_i: list[float] = []
+        self.lateness_us: list[float] = []
+
+    def add(self, **v: float) -> None:
+        for n in self.NAMES:
+            self.cols[n].append(v[n])
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {n: np.asarray(c, dtype=float) for n, c in self.cols.items()}
+
+
+def stroke_measurements(tr: _StrokeTrace, *, t_cmd: float, t_end: float | None,
+                        x0: float, x1: float, dt: float) -> dict[str, float]:
+    """The stroke's measurements (names and units: ``hil.plan.MEASUREMENTS``)."""
+    a = tr.arrays()
+    mv = a["moving"] > 0.5
+    nan = float("nan")
+
+    def over(name, fn, default=nan):
+        v = a[name][mv]
+        return float(fn(v)) if v.size else default
+
+    demand, actual = a["demand_n"][mv], a["actual_n"][mv]
+    peak_dem = float(np.abs(demand).max()) if demand.size else 0.0
+    err = demand - actual
+    rms = float(np.sqrt(np.mean(err**2))) if err.size else nan
+    wdem = np.abs(a["speed_demand_rpm"][mv])
+    plateau = wdem.max() if wdem.size else 0.0
+    on_plateau = wdem >= 0.995 * plateau if plateau > 0 else np.zeros(0, bool)
+    drive = a["drive"][mv]
+    active = drive[(drive == DriveMode.GROUNDED) | (drive == DriveMode.CDM)]
+    switches = int(np.count_nonzero(np.diff(active) != 0)) if active.size else 0
+    return {
+        "completed": 1.0 if t_end is not None else 0.0,
+        "stroke_time_s": (t_end - t_cmd) if t_end is not None else nan,
+        "stroke_mm": abs(x1 - x0) * 1e3,
+        "peak_phase_current_arms": over("irms", np.max),
+        "plateau_speed_rpm": float(np.median(np.abs(a["speed_rpm"][mv][on_plateau])))
+        if on_plateau.any() else nan,
+        "peak_speed_rpm": over("speed_rpm", lambda v: np.abs(v).max()),
+        "force_tracking_rms_pct": 100.0 * rms / peak_dem if peak_dem > 0 else nan,
+        "force_tracking_max_n": float(np.abs(err).max()) if err.size else nan,
+        "peak_force_n": over("actual_n", lambda v: np.abs(v).max()),
+        "peak_supply_current_a": max(tr.supply_i) if tr.supply_i else nan,
+        "min_bus_voltage_v": min(tr.supply_v) if tr.supply_v else nan,
+        "mode_switches": float(switches),
+        "grounded_fraction_pct": 100.0 * float(np.mean(drive == DriveMode.GROUNDED))
+        if drive.size else nan,
+        "energy_j": float(np.sum(a["vdc"][mv] * a["idc"][mv]) * dt),
+        "loop_lateness_p99_us": float(np.percentile(tr.lateness_us, 99))
+        if tr.lateness_us else nan,
+    }
+
+
+class BenchSession:
+    """The bench API of a run: what plans call. Owns the force loop and the log."""
+
+    def __init__(self, bench, log, *, demand: ForceDemand, kx: float,
+                 force_cfg: ForceControlConfig | None = None, pacing: str = "virtual",
+                 rate_hz: float = 1000.0, overrun_limit: int = 10,
+                 interlocks: tuple[Interlock, ...] | None = None,
+                 progress: Callable[[dict], None] | None = None):
+        self.bench = bench
+        self.log = log
+        self.demand = demand
+        self.kx = kx  # rod travel per motor radian [m/rad] (gear ratio and screw lead)
+        self.loop = Loop(rate_hz, pacing, overrun_limit)
+        self.dt = self.loop.period
+        self.fc = ForceController(force_cfg or ForceControlConfig(), self.dt)
+        self.interlocks = interlocks if interlocks is not None else default_interlocks()
+        self.progress = progress
+        self.results: list[StrokeResult] = []
+        self.checks: list = []  # Judgements of script-level check() calls
+        self.timing = TimingStats(pacing, self.dt)
+        self.t0 = bench.clock()
+        self.abort_requested = threading.Event()
+        # Force-loop state driven by the phases.
+        self.nz = 0.0
+        self.load_scale = 0.0  # 0..1 ramp of the demand
+        self.loaded = False  # bypass closed, force loop in control
+        self._trace: _StrokeTrace | None = None
+        self._moving = False
+        self._case = ""
+        self._stroke = ""
+        self._last_supply_t = -1.0
+        self._supply = None  # latest SupplySample
+        self._ticks = 0
+
+    # --- time and the loop ------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        """Run time [s]: simulated time in simulation, wall time on hardware."""
+        return self.bench.clock() - self.t0
+
+    def _run(self, until: Callable[[], bool], timeout_s: float, what: str) -> bool:
+        """Run the loop until ``until()`` is true (True) or ``timeout_s`` passed (False)."""
+        t_stop = self.t + timeout_s
+        done = [False]
+
+        def tick(timing: TickTiming) -> bool:
+            if self.abort_requested.is_set():
+                raise RunAborted(f"stopped by the operator during {what}")
+            self._tick(timing)
+            if until():
+                done[0] = True
+                return False
+            return self.t < t_stop - 1e-9
+
+        stats = self.loop.run(tick)
+        self.timing.compute_us += stats.compute_us
+        self.timing.lateness_us += stats.lateness_us
+        self.timing.overruns += stats.overruns
+        self.timing.max_consecutive_overruns = max(self.timing.max_consecutive_overruns,
+                                                   stats.max_consecutive_overruns)
+        return done[0]
+
+    def _tick(self, timing: TickTiming) -> None:
+        b = self.bench
+        b.step()
+        fb = b.acu.feedback()
+        ls = b.load.read()
+        sample = b.monitor.latest() if b.monitor is not None else None
+        new_supply = sample is not None and sample.t_monotonic != self._last_supply_t
+        if new_supply:
+            self._supply = sample
+            self._last_supply_t = sample.t_monotonic
+        reading = Reading(ls.force_n, self._supply.status if self._supply else None,
+                          fb.status)
+        for lock in self.interlocks:
+            lock.check(b, reading)
+
+        t = self.t
+        x_a = ls.position_m  # the bench's own LVDT
+        v_rod = -fb.speed_rpm * RPM_TO_RAD_S * self.kx  # + extending (speed < 0)
+        f_dem = self.load_scale * self.demand(self.nz, x_a) if self.loaded else 0.0
+        if self.loaded:
+            valve = self.fc.update(f_dem, ls.force_n, v_rod)
+        else:
+            valve = 0.0
+            self.fc.reset()
+        b.load.set_valve(valve)
+
+        log = self.log
+        log.write("/ema/state", t, {
+            "t_s": t, "position_mm": fb.position_m * 1e3, "speed_rpm": fb.speed_rpm,
+            "phase_current_a": list(fb.phase_current_a),
+            "phase_current_arms": fb.phase_current_arms, "drive_mode": fb.drive_mode.name,
+            "acu_mode": fb.acu_mode.name, "v_dem_v": fb.v_dem_v,
+            "speed_demand_rpm": fb.speed_demand_rpm, "vdc_v": fb.vdc_v, "idc_a": fb.idc_a})
+        log.write("/load/force", t, {
+            "t_s": t, "demand_n": f_dem, "actual_n": ls.force_n,
+            "error_n": f_dem - ls.force_n, "valve_cmd": valve,
+            "valve_ff": self.fc.last_ff if self.loaded else 0.0,
+            "bypass_open": not self.loaded, "rod_position_mm": x_a * 1e3})
+        log.write("/loop/timing", t, {"t_s": t, "compute_us": timing.compute_us,
+                                      "lateness_us": timing.lateness_us,
+                                      "overruns": timing.overruns})
+        if new_supply:
+            sts = sample.status
+            log.write("/supply", t, {"t_s": t, "voltage_v": sample.voltage_v,
+                                     "current_a": sample.current_a, "status": int(sts),
+                                     "flags": [f.name for f in Status if f in sts]})
+        tr = self._trace
+        if tr is not None:
+            tr.add(t=t, position_m=fb.position_m, speed_rpm=fb.speed_rpm,
+                   speed_demand_rpm=fb.speed_demand_rpm, irms=fb.phase_current_arms,
+                   vdc=fb.vdc_v, idc=fb.idc_a, drive=float(fb.drive_mode), demand_n=f_dem,
+                   actual_n=ls.force_n, moving=1.0 if self._moving else 0.0)
+            if self._moving:
+                tr.lateness_us.append(timing.lateness_us)
+                if new_supply:
+                    tr.supply_v.append(sample.voltage_v)
+                    tr.supply_i.append(sample.current_a)
+        self._ticks += 1
+        if self.progress is not None and self._ticks % 50 == 0:
+            self.progress({"t_s": t, "case": self._case, "stroke": self._stroke,
+                           "position_mm": fb.position_m * 1e3, "speed_rpm": fb.speed_rpm,
+                           "force_n": ls.force_n, "moving": self._moving})
+
+    def _phase(self, phase: str, nz: float = 0.0, vdc: float = 0.0) -> None:
+        self.log.write("/case", self.t, {"t_s": self.t, "case": self._case,
+                                         "stroke": self._stroke, "phase": phase,
+                                         "nz": nz, "vdc_v": vdc})
+
+    # --- the API plans use ------------------------------------------------------------
+    def supply(self, vdc: float, current_limit_a: float, settle_s: float = 0.5) -> None:
+        """Program the supply (ISET, VSET, output on) and wait for CV at VSET, then
+        ``settle_s`` more. Out-of-range values are refused by the driver before
+        anything is sent."""
+        psu = self.bench.supply
+        psu.check_setpoints(vdc, current_limit_a)
+        psu.set_current(current_limit_a)
+        psu.set_voltage(vdc)
+        psu.output(True)
+        self.log.event(self.t, 2, f"supply {vdc:g} V, limit {current_limit_a:g} A")
+
+        def settled() -> bool:
+            s = self._supply
+            return (s is not None and Status.CV in s.status
+                    and abs(s.voltage_v - vdc) <= CV_TOLERANCE * vdc
+                    and s.t_monotonic > self._t_programmed)
+
+        self._t_programmed = self.bench.clock()
+        if not self._run(settled, SUPPLY_TIMEOUT_S, "supply settling"):
+            s = self._supply
+            got = f"{s.voltage_v:.2f} V, {Status(s.status)!r}" if s else "no reading"
+            raise Trip("supply", f"did not reach CV at {vdc:g} V within "
+                                 f"{SUPPLY_TIMEOUT_S:g} s (last: {got})")
+        self.wait(settle_s)
+
+    def wait(self, seconds: float) -> None:
+        """Keep the loop running (force control as it is) for ``seconds``."""
+        if seconds > 0:
+            self._run(lambda: False, seconds, "a wait")
+
+    def stroke(self, direction: str, nz: float, *, timeout_s: float = 40.0,
+               limits=(), case: str = "") -> StrokeResult:
+        """One extension ("extend") or retraction ("retract") under ``Nz * F_1g``."""
+        if direction not in ("extend", "retract"):
+            raise ValueError(f"direction must be 'extend' or 'retract', not {direction!r}")
+        acu = self.bench.acu
+        self._case, self._stroke = case, direction
+        vdc = self._supply.voltage_v if self._supply else float("nan")
+        self.log.event(self.t, 2, f"{case or 'stroke'}: {direction} at Nz {nz:g}")
+        # 1. arm: bypass closed, demand ramped in with the EMA braked.
+        self._phase("setup", nz, vdc)
+        self.nz = nz
+        self.loaded = True
+        self.load_scale = 0.0
+        self.bench.load.set_bypass(False)
+        t_arm = self.t
+        self._run_ramp(lambda: min(1.0, (self.t - t_arm) / ARM_S), ARM_S, "arming")
+        # 2. move.
+        self._trace = _StrokeTrace()
+        x0 = acu.feedback().position_m
+        end_mode = AcuMode.DOWN if direction == "extend" else AcuMode.UP
+        acu.command(AcuCmd.MOVE_DOWN if direction == "extend" else AcuCmd.MOVE_UP)
+        t_cmd = self.t
+        self._moving = True
+        self._phase("moving", nz, vdc)
+        done = self._run(lambda: acu.feedback().acu_mode == end_mode
+                         and AcuStatus.BRAKE_ENGAGED in acu.feedback().status,
+                         timeout_s, f"the {direction}")
+        t_end = self.t if done else None
+        self._moving = False
+        if not done:
+            acu.stop()
+            self.log.event(self.t, 4, f"{case}: {direction} did not reach the end of "
+                                      f"stroke within {timeout_s:g} s; EMA stopped")
+        self.wait(END_SETTLE_S)
+        x1 = acu.feedback().position_m
+        # 3. judge.
+        m = stroke_measurements(self._trace, t_cmd=t_cmd, t_end=t_end, x0=x0, x1=x1,
+                                dt=self.dt)
+        self._trace = None
+        res = StrokeResult(case, direction, nz, vdc, m, list(judge_all(limits, m)))
+        self.results.append(res)
+        self._phase("judged", nz, vdc)
+        self.log.write("/verdict", self.t, {
+            "t_s": self.t, "case": case, "stroke": direction, "passed": res.passed,
+            "measurements": {j.name: j.as_dict() for j in res.judgements}})
+        self.log.event(self.t, 2 if res.passed else 3,
+                       f"{case}: {direction} {'PASS' if res.passed else 'FAIL'}"
+                       + "".join(f"; {j.name} {j.value:.4g} {j.unit} outside limits"
+                                 for j in res.judgements if not j.passed))
+        # 4. unload.
+        t_un = self.t
+        self._run_ramp(lambda: max(0.0, 1.0 - (self.t - t_un) / UNLOAD_S), UNLOAD_S,
+                       "unloading")
+        self.loaded = False
+        self.bench.load.set_bypass(True)
+        self._phase("unloaded", nz, vdc)
+        self._case = self._stroke = ""
+        return res
+
+    def _run_ramp(self, scale: Callable[[], float], seconds: float, what: str) -> None:
+        def until() -> bool:
+            self.load_scale = scale()
+            return False
+        self._run(until, seconds, what)
+
+    def check(self, name: str, value: float, low: float | None = None,
+              high: float | None = None, unit: str = ""):
+        """A script's own measurement with its limits, judged and logged like a stroke's."""
+        j = Limit(name, low, high).judge(value)
+        if unit and not j.unit:
+            j = replace(j, unit=unit)
+        ok = j.passed
+        self.checks.append(j)
+        self.log.event(self.t, 2 if ok else 3, f"check {name} = {value:.4g} {unit}: "
+                                               f"{'PASS' if ok else 'FAIL'}")
+        return j
+
+    def readings(self) -> dict[str, float]:
+        """The latest ACU, load and supply readings (for a script's own logic)."""
+        fb = self.bench.acu.feedback()
+        ls = self.bench.load.read()
+        s = self._supply
+        return {"t_s": self.t, "position_mm": fb.position_m * 1e3, "speed_rpm": fb.speed_rpm,
+                "phase_current_arms": fb.phase_current_arms, "force_n": ls.force_n,
+                "supply_v": s.voltage_v if s else float("nan"),
+                "supply_a": s.current_a if s else float("nan")}
+
+    def safe(self) -> list[str]:
+        """Unload, stop the EMA, supply output off (each tried even if one fails)."""
+        self.loaded = False
+        return self.bench.safe()
+
+
+def run_plan(session: BenchSession, plan) -> None:
+    """A TOML plan as bench API calls: per case, supply then its strokes."""
+    for case in plan.cases:
+        session.supply(case.vdc, case.current_limit_a, settle_s=plan.settle_s)
+        for st in case.strokes:
+            session.stroke(st.direction, case.nz, timeout_s=st.timeout_s, limits=st.limits,
+                           case=case.name)
+
+
+class SignalAbort:
+    """While active, SIGTERM (and SIGINT) request an orderly abort: the loop notices
+    within one tick, and the runner makes the bench safe and finishes the log."""
+
+    def __init__(self, session: BenchSession):
+        self.session = session
+        self._old: dict[int, object] = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        self.session.abort_requested.set()
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def wall_clock_ns() -> int:
+    return time.time_ns()
