@@ -143,6 +143,8 @@ class AcuDriver:
         self._rx_count = dict.fromkeys(FEEDBACK_MESSAGES, 0)
         self._rx_times = {n: deque() for n in FEEDBACK_MESSAGES}
         self.rx_errors = 0  # frames with our IDs that did not decode (length, enum range)
+        self._rx_seq = 0  # frames decoded so far: the key of the feedback() cache
+        self._cached: tuple[float, int, AcuState] | None = None
 
     # --- commands -------------------------------------------------------------------
 
@@ -194,6 +196,10 @@ class AcuDriver:
         if "ACU_MOTION" not in self._latest:
             raise AcuFeedbackTimeout("ACU_MOTION", now - self._t0,
                                      self.timeouts_s["ACU_MOTION"], never=True)
+        # Several readers per bench tick: build the state once per new frame or instant.
+        c = self._cached
+        if c is not None and c[0] == now and c[1] == self._rx_seq:
+            return c[2]
         nan = math.nan
         mo = self._latest["ACU_MOTION"]
         cu = self._latest.get("ACU_CURRENTS", {})
@@ -203,7 +209,7 @@ class AcuDriver:
         for flag in AcuStatus:
             if st.get(flag.name.lower()):
                 status |= flag
-        return AcuState(
+        state = AcuState(
             t=self._rx_t["ACU_MOTION"],
             position_m=mo["rod_position"] * 1e-3,
             speed_rpm=float(mo["motor_speed"]),
@@ -218,6 +224,8 @@ class AcuDriver:
             status=status,
             age_s=self.ages_s(now),
         )
+        self._cached = (now, self._rx_seq, state)
+        return state
 
     def ages_s(self, now: float | None = None) -> dict[str, float]:
         """Time since each feedback message was last received [s]; inf if never."""
@@ -310,6 +318,7 @@ class AcuDriver:
         self._latest[msg.name] = values
         self._rx_t[msg.name] = now
         self._rx_count[msg.name] += 1
+        self._rx_seq += 1
         times = self._rx_times[msg.name]
         times.append(now)
         while times[0] <= now - self.rate_window:

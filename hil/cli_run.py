@@ -183,29 +183,39 @@ def cmd_log_info(args: argparse.Namespace) -> int:
         info = read_log(args.log)
     except FileNotFoundError:
         raise InputError(f"{args.log}: no such file") from None
-    except ValueError as exc:
-        raise InputError(f"{args.log}: {exc}") from None
-    data = info.as_dict() if hasattr(info, "as_dict") else info.__dict__
+    except Exception as exc:  # not MCAP, or damaged beyond its first records
+        raise InputError(f"{args.log}: not a readable MCAP run log ({exc})") from None
+    data = {"log": str(info.path), "complete": info.complete,
+            "format_version": info.format_version, "duration_s": info.duration_s,
+            "messages": info.message_count,
+            "channels": [{"topic": c.topic, "schema": c.schema_name,
+                          "messages": c.message_count} for c in info.channels],
+            "metadata": sorted(info.metadata), "attachments": info.attachments,
+            "cases": sorted({c["case"] for c in info.cases if c.get("case")}),
+            "verdicts": [{"case": v["case"], "stroke": v["stroke"], "passed": v["passed"],
+                          "failed": [k for k, m in v["measurements"].items()
+                                     if not m["passed"]]} for v in info.verdicts]}
     if args.json:
-        print(json.dumps(data, default=str))
+        print(json.dumps(data))
         return EXIT_OK
     con = Console()
-    con.print(f"[bold]{args.log}[/]" + ("" if info.complete else
-                                         "  [red](incomplete: no summary; see hil log recover)"))
-    con.print(f"duration {info.duration_s:.3f} s")
+    con.print(f"[bold]{info.path}[/]" + ("" if info.complete else
+                                         "  [red](incomplete: no summary, read by scanning)[/]"))
+    plan = info.metadata.get("plan", {}).get("name", "?")
+    con.print(f"plan {plan}, format {info.format_version}, {info.duration_s:.3f} s, "
+              f"{info.message_count} messages, attachments: {', '.join(info.attachments)}")
     t = Table(title="channels")
     for col in ("topic", "schema", "messages"):
         t.add_column(col)
-    for ch in info.channels:
-        t.add_row(ch.topic, ch.schema, str(ch.message_count))
+    for c in data["channels"]:
+        t.add_row(c["topic"], c["schema"], str(c["messages"]))
     con.print(t)
-    v = Table(title="strokes")
-    for col in ("case", "stroke", "verdict", "failed"):
+    v = Table(title=f"strokes ({len(data['cases'])} cases)")
+    for col in ("case", "stroke", "verdict", "failed criteria"):
         v.add_column(col)
-    for msg in info.verdicts:
-        failed = [k for k, m in msg["measurements"].items() if not m["passed"]]
-        v.add_row(msg["case"], msg["stroke"], "PASS" if msg["passed"] else "FAIL",
-                  ", ".join(failed))
+    for row in data["verdicts"]:
+        v.add_row(row["case"], row["stroke"], "PASS" if row["passed"] else "FAIL",
+                  ", ".join(row["failed"]))
     con.print(v)
     return EXIT_OK
 

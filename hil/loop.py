@@ -10,8 +10,10 @@
 
 Per tick the loop measures the compute time (the tick function's duration) and the
 lateness (start minus deadline). A tick that is still running when the next one is due
-is an overrun; ``overrun_limit`` consecutive overruns abort the run, as Simulink
-Real-Time's overload limit does, so that the caller can make the bench safe.
+is an overrun; the loop then skips the deadlines it missed (it does not run the missed
+ticks back to back, which would only pile up more overruns) and counts them.
+``overrun_limit`` consecutive overruns abort the run, as Simulink Real-Time's overload
+limit does, so that the caller can make the bench safe.
 """
 
 from __future__ import annotations
@@ -47,11 +49,13 @@ class TimingStats:
     compute_us: list[float] = field(default_factory=list)
     lateness_us: list[float] = field(default_factory=list)
     overruns: int = 0
+    missed_deadlines: int = 0  # deadlines skipped after overruns
     max_consecutive_overruns: int = 0
 
     def summary(self) -> dict[str, float]:
         """p50 / p99 / max of lateness and compute time [us], overrun count."""
         out: dict[str, float] = {"ticks": len(self.compute_us), "overruns": self.overruns,
+                                 "missed_deadlines": self.missed_deadlines,
                                  "max_consecutive_overruns": self.max_consecutive_overruns}
         for name in ("lateness_us", "compute_us"):
             a = np.asarray(getattr(self, name)) if getattr(self, name) else np.zeros(1)
@@ -120,6 +124,10 @@ class Loop:
                             f"{consecutive} consecutive overruns at {1 / self.period:g} Hz "
                             f"(last tick took {compute:.0f} us of a "
                             f"{self.period * 1e6:.0f} us period)")
+                    # Skip the deadlines already passed: resume on the next grid slot.
+                    k_next = int((end - t0) / self.period) + 1
+                    stats.missed_deadlines += k_next - (k + 1)
+                    k = k_next - 1
                 else:
                     consecutive = 0
                 if not go_on:

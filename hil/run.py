@@ -83,7 +83,7 @@ def _metadata(plan, cfg: BenchConfig, prm, pacing: str) -> dict[str, dict[str, s
 
 
 def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | Path = "logs",
-            progress=None, rate_hz: float = 1000.0) -> RunOutcome:
+            progress=None, rate_hz: float = 1000.0, overrun_limit: int = 10) -> RunOutcome:
     """Run ``plan`` (a loaded TOML or script plan) on the bench ``cfg``."""
     from sim_targets.ema import load
 
@@ -106,7 +106,7 @@ def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | P
                     attachments=attachments) as log:
             session = BenchSession(bench, log, demand=ForceDemand.from_params(prm),
                                    kx=float(_kx(prm)), pacing=pacing, rate_hz=rate_hz,
-                                   progress=progress)
+                                   overrun_limit=overrun_limit, progress=progress)
             log.event(0.0, 2, f"run of {plan.name} ({'simulation' if cfg.simulated else 'bench'}"
                               f", {pacing} time)")
             try:
@@ -121,8 +121,10 @@ def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | P
                 outcome.aborted = f"{type(exc).__name__}: {exc}"
             finally:
                 outcome.safe_failures = session.safe()
-                # A few ticks so the safe state reaches the devices and the log.
+                # A few ticks so the safe state reaches the devices and the log (the
+                # interlocks are done: a dead link must not keep that out of the log).
                 session.abort_requested.clear()
+                session.interlocks = ()
                 try:
                     session.wait(0.05)
                 except Exception:  # the link that tripped may be the one that is dead

@@ -189,6 +189,7 @@ class BenchSession:
         self.timing.compute_us += stats.compute_us
         self.timing.lateness_us += stats.lateness_us
         self.timing.overruns += stats.overruns
+        self.timing.missed_deadlines += stats.missed_deadlines
         self.timing.max_consecutive_overruns = max(self.timing.max_consecutive_overruns,
                                                    stats.max_consecutive_overruns)
         return done[0]
@@ -196,7 +197,7 @@ class BenchSession:
     def _tick(self, timing: TickTiming) -> None:
         b = self.bench
         b.step()
-        fb = b.acu.feedback()
+        fb = self.fb = b.acu.feedback()
         ls = b.load.read()
         sample = b.monitor.latest() if b.monitor is not None else None
         new_supply = sample is not None and sample.t_monotonic != self._last_supply_t
@@ -317,8 +318,8 @@ class BenchSession:
         t_cmd = self.t
         self._moving = True
         self._phase("moving", nz, vdc)
-        done = self._run(lambda: acu.feedback().acu_mode == end_mode
-                         and AcuStatus.BRAKE_ENGAGED in acu.feedback().status,
+        done = self._run(lambda: self.fb.acu_mode == end_mode
+                         and AcuStatus.BRAKE_ENGAGED in self.fb.status,
                          timeout_s, f"the {direction}")
         t_end = self.t if done else None
         self._moving = False

@@ -60,6 +60,9 @@ class SimWorld:
         self._hooks: list[Callable[[float], None]] = []
         self._last = self._rest_row()
         self._history: list[np.ndarray] | None = [] if keep_history else None
+        # Zero steps: loads (or compiles) the kernel now, not inside the first bench tick,
+        # where ~0.1-3 s would be a string of overruns in a real-time run.
+        self.plant.advance(0.0)
 
     # --- time -------------------------------------------------------------------------
     @property

@@ -1,0 +1,261 @@
+"""The bench's main job: plans through the runner on the simulated bench, into MCAP logs.
+
+The six-case plan runs once per session (averaged plant, virtual time, ~30 s) and its
+outcome and log are shared by the physics and log checks below. The switching-fidelity
+run of the whole plan is marked slow.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from hil.cli import main
+from hil.config import load_bench
+from hil.loop import Loop, OverrunAbort
+from hil.plan import ScriptPlan, load_plan
+from hil.run import execute
+from hil.runlog import iter_messages, read_log
+
+ROOT = Path(__file__).resolve().parents[1]
+SIX_CASE = ROOT / "plans" / "six_case.toml"
+
+
+def sim_bench(fidelity="averaged"):
+    cfg = load_bench(None)
+    return replace(cfg, simulation=replace(cfg.simulation, fidelity=fidelity))
+
+
+@pytest.fixture(scope="module")
+def six_case(tmp_path_factory):
+    out = tmp_path_factory.mktemp("logs")
+    outcome = execute(load_plan(SIX_CASE), sim_bench(), out_dir=out)
+    by = {(r.case, r.direction): r.measurements for r in outcome.results}
+    return outcome, by
+
+
+def test_all_twelve_strokes_run_and_pass(six_case):
+    outcome, by = six_case
+    assert not outcome.aborted, outcome.aborted
+    assert len(outcome.results) == 12
+    failed = [(r.case, r.direction, [j.text for j in r.judgements if not j.passed])
+              for r in outcome.results if not r.passed]
+    assert failed == []
+    assert outcome.passed
+
+
+def test_force_tracking_within_3_percent_with_the_ema_at_full_speed(six_case):
+    _, by = six_case
+    for (case, direction), m in by.items():
+        assert m["force_tracking_rms_pct"] <= 3.0, (case, direction, m)
+        assert m["peak_speed_rpm"] > 2400.0  # the disturbance: the rod at full speed
+    # Goal 1 %: met by the retractions (opposing load); extensions are ~1.4 % (aiding).
+    assert max(m["force_tracking_rms_pct"] for (c, d), m in by.items() if d == "retract") < 1
+
+
+def test_grounded_cdm_pulsing_in_extension_at_nz_3_5(six_case):
+    _, by = six_case
+    for case in ("critical-low", "critical-high", "limit"):
+        ext, ret = by[(case, "extend")], by[(case, "retract")]
+        assert ext["mode_switches"] > 100, case  # Fig. 9: the drive keeps switching
+        assert ext["grounded_fraction_pct"] > 20.0, case
+        assert ret["mode_switches"] < ext["mode_switches"] / 5, case  # opposing load: CDM
+    assert by[("nominal", "extend")]["mode_switches"] < by[("critical-low", "extend")][
+        "mode_switches"]
+
+
+def test_speed_saturates_at_low_voltage_and_retraction_slows(six_case):
+    _, by = six_case
+    nominal = by[("nominal", "retract")]
+    limit = by[("limit", "retract")]
+    assert nominal["plateau_speed_rpm"] == pytest.approx(5000.0, rel=0.02)
+    assert limit["peak_speed_rpm"] < 0.8 * 5000.0  # 14 V cannot reach the plateau
+    assert limit["stroke_time_s"] > 2.5 * nominal["stroke_time_s"]
+    # Same Nz 3.5, lower voltage: the retraction against the load is slower.
+    assert by[("critical-low", "retract")]["stroke_time_s"] > by[("critical-high", "retract")][
+        "stroke_time_s"] + 1.0
+    for m in by.values():
+        assert m["stroke_mm"] == pytest.approx(233.2, abs=1.0)
+
+
+def test_the_log_is_complete_and_readable(six_case):
+    outcome, _ = six_case
+    info = read_log(outcome.log_path)
+    assert info.complete
+    counts = {c.topic: c.message_count for c in info.channels}
+    ticks = outcome.timing["ticks"]
+    for topic in ("/ema/state", "/load/force", "/loop/timing"):
+        assert counts[topic] == ticks
+    assert counts["/supply"] == pytest.approx(ticks / 100, rel=0.05)  # 10 Hz monitor
+    assert len(info.verdicts) == 12 and all(v["passed"] for v in info.verdicts)
+    assert {"plan", "bench", "parameters", "software", "seed", "run"} <= set(info.metadata)
+    assert {"six_case.toml", "params.toml"} <= set(info.attachments)
+    phases = [c["phase"] for c in info.cases]
+    assert phases.count("moving") == 12 and phases.count("unloaded") == 12
+
+
+def test_log_info_cli(six_case, capsys):
+    outcome, _ = six_case
+    assert main(["log", "info", str(outcome.log_path), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["complete"] and len(data["verdicts"]) == 12
+    assert {c["topic"] for c in data["channels"]} >= {"/ema/state", "/events", "/verdict"}
+    assert main(["log", "info", str(outcome.log_path)]) == 0
+    assert "critical-low" in capsys.readouterr().out
+
+
+def _short_plan(tmp_path) -> Path:
+    p = tmp_path / "short.py"
+    p.write_text(
+        "from hil.criteria import Limit\n"
+        "NAME = 'short'\n"
+        "def run(bench):\n"
+        "    bench.supply(28.0, 30.0, settle_s=0.1)\n"
+        "    bench.stroke('extend', 1.0, timeout_s=0.6, case='short',\n"
+        "                 limits=(Limit('completed', 1, 1),))\n")
+    return p
+
+
+def _payloads(path):
+    return [(topic, t, msg) for topic, t, msg in iter_messages(path, topics=(
+        "/ema/state", "/load/force", "/supply", "/case"))]
+
+
+def test_virtual_and_realtime_pacing_give_identical_samples(tmp_path):
+    plan = load_plan(_short_plan(tmp_path))
+    v = execute(plan, sim_bench(), pacing="virtual", out_dir=tmp_path / "v")
+    # A loaded CI machine may overrun now and then; that must not change a sample.
+    r = execute(plan, sim_bench(), pacing="realtime", out_dir=tmp_path / "r",
+                overrun_limit=10_000)
+    assert not r.aborted and not v.aborted
+    a, b = _payloads(v.log_path), _payloads(r.log_path)
+    assert len(a) > 1000
+    t0a, t0b = a[0][1], b[0][1]
+    assert [(x[0], x[1] - t0a, x[2]) for x in a] == [(x[0], x[1] - t0b, x[2]) for x in b]
+    tm = r.timing
+    assert tm["ticks"] == v.timing["ticks"]
+    assert tm["lateness_p99_us"] >= tm["lateness_p50_us"] >= 0.0
+    assert v.timing["lateness_max_us"] == 0.0  # virtual time has no deadlines
+
+
+def test_realtime_run_reports_lateness_in_the_summary(tmp_path, capsys):
+    code = main(["run", str(_short_plan(tmp_path)), "--realtime", "--fidelity", "averaged",
+                 "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 1  # the 0.6 s timeout cuts the stroke short: it must fail
+    assert "lateness p50/p99/max" in out and "overruns" in out
+
+
+@pytest.mark.parametrize("text, words", [
+    ("[plan]\nname='x'\n[[case]]\nname='a'\nnz=1.0\n", ["vdc", "missing"]),
+    ("[plan]\nname='x'\n[[case]]\nname='a'\nnz=1.0\nvdc=70.0\ncurrent_limit_a=30.0\n"
+     "stroke_timeout_s=10.0\n", ["vdc", "70", "60"]),
+    ("[plan]\nname='x'\n[[case]]\nname='a'\nnz=-1.0\nvdc=28.0\ncurrent_limit_a=30.0\n"
+     "stroke_timeout_s=10.0\n", ["nz", "-1"]),
+    ("[plan]\nname='x'\ncolour='red'\n", ["colour", "unknown"]),
+    ("[plan]\nname='x'\n[[case]]\nname='a'\nnz='one'\nvdc=28.0\n", ["nz", "one"]),
+])
+def test_a_bad_plan_is_refused_before_any_device_is_touched(tmp_path, capsys, monkeypatch,
+                                                           text, words):
+    import hil.devices
+
+    def no_devices(*a, **k):
+        raise AssertionError("a device was opened for a bad plan")
+    monkeypatch.setattr(hil.devices, "open_bench", no_devices)
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    assert main(["run", str(p)]) == 3
+    err = capsys.readouterr().err
+    assert str(p) in err
+    for w in words:
+        assert w in err.lower() or w in err
+    assert "Traceback" not in err
+    assert main(["plan", "check", str(p)]) == 3
+
+
+def test_a_case_outside_the_bench_envelope_is_refused(tmp_path, capsys, monkeypatch):
+    import hil.devices
+
+    monkeypatch.setattr(hil.devices, "open_bench", lambda *a, **k: pytest.fail("opened"))
+    bench = tmp_path / "bench.toml"
+    bench.write_text("[supply]\nv_min = 13.0\nv_max = 30.0\nov_level = 33.0\n")
+    assert main(["run", str(SIX_CASE), "--bench", str(bench)]) == 3
+    err = capsys.readouterr().err
+    assert "normal-high" in err and "30.3" in err and "13..30" in err
+
+
+def test_an_interlock_trip_aborts_with_the_bench_safe(tmp_path):
+    def run(bench):
+        bench.supply(28.0, 30.0, settle_s=0.1)
+        bench.stroke("extend", 1.0, timeout_s=0.3, case="a")
+        bench.bench.sim_targets["acu"].silent = True  # the ACU stops talking
+        bench.stroke("retract", 1.0, timeout_s=5.0, case="b")
+
+    plan = ScriptPlan("trip", "", tmp_path / "trip.py", "", run)
+    outcome = execute(plan, sim_bench(), out_dir=tmp_path)
+    assert "acu-link" in outcome.aborted and not outcome.passed, outcome.aborted
+    info = read_log(outcome.log_path)
+    assert info.complete
+    tail = {}
+    for topic, _, msg in iter_messages(outcome.log_path, ("/supply", "/load/force")):
+        tail[topic] = msg
+    assert tail["/load/force"]["bypass_open"] and tail["/load/force"]["valve_cmd"] == 0.0
+    assert "CV" not in tail["/supply"]["flags"]  # output off
+    events = [m["message"] for _, _, m in iter_messages(outcome.log_path, ("/events",))]
+    assert any("run aborted" in e and "acu-link" in e for e in events)
+
+
+def test_sigterm_leaves_the_bench_safe_and_the_log_finished(tmp_path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(SIX_CASE),
+                             "--fidelity", "averaged", "--json", "--out", str(tmp_path)],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob("*.mcap")) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(2.0)  # into the first stroke
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1, err
+    summary = json.loads(out)
+    assert "stopped by the operator" in summary["aborted"]
+    assert summary["safe_failures"] == []
+    log = next(tmp_path.glob("*.mcap"))
+    info = read_log(log)
+    assert info.complete  # finished, with its summary and index
+    events = [m["message"] for _, _, m in iter_messages(log, ("/events",))]
+    assert any("bench made safe" in e for e in events)
+
+
+def test_overruns_abort_the_realtime_loop():
+    def slow(timing):
+        time.sleep(0.003)  # 3 ms of work in a 1 ms period
+        return True
+
+    with pytest.raises(OverrunAbort, match="5 consecutive overruns"):
+        Loop(1000.0, "realtime", overrun_limit=5).run(slow)
+
+
+def test_virtual_loop_has_no_lateness():
+    n = []
+    stats = Loop(1000.0, "virtual").run(lambda timing: len(n) < 99 and not n.append(1))
+    s = stats.summary()
+    assert s["ticks"] == 100 and s["lateness_max_us"] == 0.0 and s["overruns"] == 0
+
+
+@pytest.mark.slow
+def test_six_case_plan_at_switching_fidelity(tmp_path):
+    outcome = execute(load_plan(SIX_CASE), sim_bench("switching"), out_dir=tmp_path)
+    assert outcome.passed, [(r.case, r.direction) for r in outcome.results if not r.passed]
+    assert all(math.isfinite(r.measurements["force_tracking_rms_pct"])
+               for r in outcome.results)
