@@ -232,6 +232,14 @@ def build_parser() -> argparse.ArgumentParser:
                        help="time each run this many times, keep the fastest")
     world.add_argument("--json", action="store_true", help="print one JSON object instead")
     world.set_defaults(func=cmd_bench_world)
+    blog = bsub.add_parser(
+        "log", help="run-log write cost",
+        description="Writes a synthetic 1 kHz run (4 topics per tick) through RunLog and "
+                    "reports the cost per write, of the writes that close a chunk, and the "
+                    "file size per second of run.")
+    blog.add_argument("--messages", type=int, default=50_000, help="messages to write")
+    blog.add_argument("--json", action="store_true", help="print one JSON object instead")
+    blog.set_defaults(func=cmd_bench_log)
     return ap
 
 
@@ -428,6 +436,22 @@ def cmd_bench_world(args: argparse.Namespace) -> int:
         print(json.dumps(res))
     else:
         print_world_benchmark(res)
+    return EXIT_OK
+
+
+def cmd_bench_log(args: argparse.Namespace) -> int:
+    from .runlog import runlog_benchmark
+
+    res = runlog_benchmark(max(1000, args.messages))
+    if args.json:
+        print(json.dumps(res))
+    else:
+        t = Table(title=f"run log: {res['messages']} messages of a 1 kHz run")
+        t.add_column("figure")
+        t.add_column("value", justify="right")
+        for k, v in res.items():
+            t.add_row(k, f"{v:.3g}" if isinstance(v, float) else str(v))
+        Console().print(t)
     return EXIT_OK
 
 

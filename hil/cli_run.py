@@ -104,19 +104,20 @@ def _summary_rows(outcome) -> list[dict]:
 
 
 def print_summary(con: Console, outcome) -> None:
-    t = Table(title=f"run summary ({outcome.log_path})")
-    for col in ("case", "Nz", "Vdc", "direction", "stroke time", "peak phase I",
-                "force err RMS", "lateness p99", "verdict"):
-        t.add_column(col, justify="right" if col not in ("case", "direction", "verdict")
-                     else "left")
+    t = Table(title=f"run summary ({outcome.log_path}); I pk = peak phase current "
+                    "(A rms), F err = force-tracking RMS error (% of peak demand)")
+    heads = (("case", "left"), ("Nz", "right"), ("Vdc V", "right"), ("stroke", "left"),
+             ("time s", "right"), ("I pk A", "right"), ("F err %", "right"),
+             ("late99 us", "right"), ("verdict", "left"))
+    for name, justify in heads:
+        t.add_column(name, justify=justify, no_wrap=name != "verdict")
     for row in _summary_rows(outcome):
         verdict = "[green]PASS[/]" if row["passed"] else "[red]FAIL[/] " + "; ".join(
             row["failed"])
-        t.add_row(row["case"], f"{row['nz']:g}", _fmt(row["vdc"], ".1f", " V"),
-                  row["direction"], _fmt(row["stroke_time_s"], ".2f", " s"),
-                  _fmt(row["peak_phase_current_arms"], ".1f", " A rms"),
-                  _fmt(row["force_tracking_rms_pct"], ".2f", " %"),
-                  _fmt(row["loop_lateness_p99_us"], ".0f", " us"), verdict)
+        t.add_row(row["case"], f"{row['nz']:g}", _fmt(row["vdc"], ".1f"), row["direction"],
+                  _fmt(row["stroke_time_s"], ".2f"), _fmt(row["peak_phase_current_arms"], ".1f"),
+                  _fmt(row["force_tracking_rms_pct"], ".2f"),
+                  _fmt(row["loop_lateness_p99_us"], ".0f"), verdict)
     con.print(t)
     for c in outcome.checks:
         con.print(("[green]" if c.passed else "[red]") + c.text)
@@ -151,6 +152,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     pacing = "realtime" if args.realtime else "virtual" if args.virtual else (
         "virtual" if cfg.simulated else "realtime")
     con = Console(stderr=args.json)
+    if not con.is_terminal:
+        con.width = max(con.width, 120)  # logs and CI captures: do not wrap the table
     try:
         if args.json:
             outcome = execute(plan, cfg, pacing=pacing, out_dir=args.out)

@@ -36,11 +36,15 @@ class ForceControlConfig:
     supply_pressure: float = 210e5  # [Pa]
     tank_pressure: float = 1e5  # [Pa]
     valve_limit: float = 1.0  # |valve command| limit (normalised spool travel)
+    # Rod velocity extrapolated this many ticks ahead: the speed arrives one tick late over
+    # CAN, the valve command acts one tick later, and the 150 Hz spool lags ~1.5 ms more.
+    # Measured on the simulated bench (Nz 1, 28 V extension): 0 -> 1.43 %, 3 -> 0.84 % RMS.
+    ff_lead: float = 3.0
 
     RULES = {"kp": (float, 0.0, 1.0), "ki": (float, 0.0, 100.0), "kff": (float, 0.0, 2.0),
              "piston_area": (float, 1e-6, 1.0), "valve_flow_gain": (float, 1e-12, 1e-3),
              "supply_pressure": (float, 1e5, 1e8), "tank_pressure": (float, 0.0, 1e7),
-             "valve_limit": (float, 0.01, 1.0)}
+             "valve_limit": (float, 0.01, 1.0), "ff_lead": (float, 0.0, 5.0)}
 
 
 class ForceController:
@@ -52,10 +56,12 @@ class ForceController:
         self.integral = 0.0  # [valve command]
         self.saturated = False
         self.last_ff = 0.0
+        self._v_prev: float | None = None
 
     def reset(self) -> None:
         self.integral = 0.0
         self.saturated = False
+        self._v_prev = None
 
     def feed_forward(self, v_rod: float, f_meas: float) -> float:
         """Valve command that passes the flow ``A v_rod`` [m/s] at the present load [N]."""
@@ -75,7 +81,9 @@ class ForceController:
         velocity ``v_rod`` [m/s] (+ extending)."""
         c = self.cfg
         e = f_dem - f_meas
-        ff = self.feed_forward(v_rod, f_meas)
+        v_prev = self._v_prev if self._v_prev is not None else v_rod
+        self._v_prev = v_rod
+        ff = self.feed_forward(v_rod + c.ff_lead * (v_rod - v_prev), f_meas)
         self.last_ff = ff
         u = c.kp * e + self.integral + ff
         lim = c.valve_limit

@@ -135,6 +135,12 @@ def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | P
                 outcome.results = session.results
                 outcome.checks = session.checks
                 outcome.timing = session.timing.summary()
+                tm = outcome.timing
+                log.metadata("timing", {k: f"{v:.6g}" for k, v in tm.items()})
+                log.event(session.t, 2, f"loop timing ({pacing}): {tm['ticks']} ticks, "
+                          f"lateness p50/p99/max {tm['lateness_p50_us']:.0f}/"
+                          f"{tm['lateness_p99_us']:.0f}/{tm['lateness_max_us']:.0f} us, "
+                          f"{tm['overruns']} overruns")
                 log.event(session.t, 2 if outcome.passed else 3,
                           f"run {'PASSED' if outcome.passed else 'FAILED'}: "
                           f"{sum(r.passed for r in outcome.results)}/{len(outcome.results)} "

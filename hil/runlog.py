@@ -363,6 +363,12 @@ class RunLog:
                                     "message": str(message), "name": name, "file": "",
                                     "line": 0})
 
+    def metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """One more metadata record, e.g. results known only at the end ("timing")."""
+        if self._closed:
+            raise ValueError(f"run log {self.path} is closed")
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
     def flush(self, t_s: float | None = None) -> None:
         """Close the open chunk and hand everything written so far to the OS (no fsync: a
         killed process loses nothing handed over; a power cut may). ``write`` calls this

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from drivers.acu import AcuCmd, AcuMode, AcuStatus, DriveMode
+from drivers.acu import AcuCmd, AcuMode, DriveMode
 from drivers.hp6032a import Status
 
 from .criteria import Limit, judge_all
@@ -318,9 +318,10 @@ class BenchSession:
         t_cmd = self.t
         self._moving = True
         self._phase("moving", nz, vdc)
-        done = self._run(lambda: self.fb.acu_mode == end_mode
-                         and AcuStatus.BRAKE_ENGAGED in self.fb.status,
-                         timeout_s, f"the {direction}")
+        # UP / DOWN in the 1 ms ACU_MOTION frame is "end of stroke, brake on" (the 100 ms
+        # status frame would quantise the stroke time to 0.1 s).
+        done = self._run(lambda: self.fb.acu_mode == end_mode, timeout_s,
+                         f"the {direction}")
         t_end = self.t if done else None
         self._moving = False
         if not done:

@@ -58,8 +58,8 @@ def test_force_tracking_within_3_percent_with_the_ema_at_full_speed(six_case):
     for (case, direction), m in by.items():
         assert m["force_tracking_rms_pct"] <= 3.0, (case, direction, m)
         assert m["peak_speed_rpm"] > 2400.0  # the disturbance: the rod at full speed
-    # Goal 1 %: met by the retractions (opposing load); extensions are ~1.4 % (aiding).
-    assert max(m["force_tracking_rms_pct"] for (c, d), m in by.items() if d == "retract") < 1
+    # The goal, 1 %, is met by every stroke (0.04-0.84 % measured on this model).
+    assert max(m["force_tracking_rms_pct"] for m in by.values()) < 1.0
 
 
 def test_grounded_cdm_pulsing_in_extension_at_nz_3_5(six_case):
@@ -97,7 +97,9 @@ def test_the_log_is_complete_and_readable(six_case):
         assert counts[topic] == ticks
     assert counts["/supply"] == pytest.approx(ticks / 100, rel=0.05)  # 10 Hz monitor
     assert len(info.verdicts) == 12 and all(v["passed"] for v in info.verdicts)
-    assert {"plan", "bench", "parameters", "software", "seed", "run"} <= set(info.metadata)
+    assert {"plan", "bench", "parameters", "software", "seed", "run", "timing"} <= set(
+        info.metadata)
+    assert info.metadata["timing"]["ticks"] == str(ticks)
     assert {"six_case.toml", "params.toml"} <= set(info.attachments)
     phases = [c["phase"] for c in info.cases]
     assert phases.count("moving") == 12 and phases.count("unloaded") == 12
