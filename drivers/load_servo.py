@@ -260,7 +260,17 @@ class LoadServoIO:
 
     def service(self) -> None:
         """Poll the inputs and send the valve command. Never blocks."""
+        self.poll()
+        self.send()
+
+    def poll(self) -> None:
+        """Take in what the module has sent (the read half of :meth:`service`)."""
         self._io.poll(self._clock())
+
+    def send(self) -> None:
+        """Send the valve command and bypass output now (the write half of
+        :meth:`service`): a loop that computes its command after reading calls this
+        last, so the command is not a tick old when it leaves."""
         self._io.write_valve_volts(self._cmd * self.cfg.valve_full_scale_v,
                                    bypass=self.bypass_open)
 

@@ -258,14 +258,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.csv:
         _write_csv(args.csv, res.trace)
     if args.json:
-        print(json.dumps(out, indent=None, allow_nan=False, default=_json_default))
+        print(json_text(out))
     else:
         _print_stroke(out)
     return EXIT_OK if m["completed"] else EXIT_FAIL
 
 
-def _json_default(v):
-    return None if v != v else v  # NaN -> null
+def json_text(obj) -> str:
+    """One line of strict JSON for scripts: NaN and infinities become null."""
+    from .runlog import finite
+
+    return json.dumps(finite(obj), allow_nan=False, default=float)
 
 
 def _write_csv(path: str, trace: dict) -> None:

@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from .cli import EXIT_FAIL, EXIT_OK, DeviceError, InputError
+from .cli import EXIT_FAIL, EXIT_INPUT, EXIT_OK, DeviceError, InputError, json_text
 
 
 def _load_plan(path: str):
@@ -143,7 +143,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from drivers.hp6032a import SupplyError
 
     from .cli import _load_bench
-    from .run import PlanBenchMismatch, execute
+    from .run import OutputError, PlanBenchMismatch, execute
 
     plan = _load_plan(args.plan)
     cfg = _load_bench(args)
@@ -160,23 +160,29 @@ def cmd_run(args: argparse.Namespace) -> int:
         else:
             con.print(f"[bold]{plan.name}[/]: {plan.source} on "
                       f"{'the simulated bench' if cfg.simulated else cfg.source}, "
-                      f"{pacing} time")
-            with _Progress(con, 233.2) as prog:
+                      f"{pacing} pacing")
+            with _Progress(con, _stroke_mm(cfg)) as prog:
                 outcome = execute(plan, cfg, pacing=pacing, out_dir=args.out, progress=prog)
-    except PlanBenchMismatch as exc:
+    except (PlanBenchMismatch, OutputError) as exc:
         raise InputError(str(exc)) from None
     except (SupplyError, CanConfigError, OSError) as exc:
         raise DeviceError(str(exc)) from None
     if args.json:
-        print(json.dumps({"plan": plan.name, "pacing": pacing, **outcome.summary(),
-                          "table": _summary_rows(outcome)}, default=_nan_null))
+        print(json_text({"plan": plan.name, "pacing": pacing, **outcome.summary(),
+                         "table": _summary_rows(outcome)}))
     else:
         print_summary(con, outcome)
+    if outcome.input_error:
+        return EXIT_INPUT  # a scripted plan asked for a refused value (bench made safe)
     return EXIT_OK if outcome.passed else EXIT_FAIL
 
 
-def _nan_null(v):
-    return None
+def _stroke_mm(cfg) -> float:
+    from sim_targets.ema import load
+
+    from .force_control import ForceDemand
+
+    return ForceDemand.from_params(load(cfg.simulation.params or None)).stroke * 1e3
 
 
 def cmd_log_info(args: argparse.Namespace) -> int:

@@ -60,9 +60,14 @@ class Bench:
         return self.world is not None
 
     def step(self) -> None:
-        """One bench tick of I/O. In simulation the world advances one tick first, then
-        the drivers exchange frames with the peers (lockstep); on hardware the drivers
-        just service their links (never blocking)."""
+        """One bench tick of I/O: :meth:`step_in` then :meth:`step_out`."""
+        self.step_in()
+        self.step_out()
+
+    def step_in(self) -> None:
+        """The read half of a tick. In simulation the world advances one tick first, then
+        the drivers take in the peers' frames (lockstep); on hardware the drivers just
+        service their links (never blocking). The ACU's cyclic frames go out here."""
         if self.world is not None:
             self.world.tick()
             if self.monitor is not None and self.clock() >= self._next_monitor - 1e-9:
@@ -71,7 +76,12 @@ class Bench:
         if self.acu is not None:
             self.acu.service()
         if self.load is not None:
-            self.load.service()
+            self.load.poll()
+
+    def step_out(self) -> None:
+        """The write half: the valve command computed from this tick's reading."""
+        if self.load is not None:
+            self.load.send()
 
     def wait(self, seconds: float, tick: float = 1e-3) -> None:
         """Let ``seconds`` pass while servicing the links (simulated or wall-clock)."""

@@ -72,7 +72,7 @@ class ForceController:
         # double-rod cylinder pA - pB = F / A and pA + pB ~ ps + pt, so the drop is
         # (ps - pt - F/A) / 2 (and with the other sign for a retraction).
         p_load = f_meas / c.piston_area
-        drop = 0.5 * (c.supply_pressure - c.tank_pressure - math.copysign(p_load, v_rod))
+        drop = 0.5 * (c.supply_pressure - c.tank_pressure - math.copysign(1.0, v_rod) * p_load)
         drop = max(drop, 0.05 * (c.supply_pressure - c.tank_pressure))  # near stall
         return c.kff * c.piston_area * v_rod / (c.valve_flow_gain * math.sqrt(drop))
 

@@ -66,7 +66,14 @@ class TimingStats:
 
 
 class Loop:
-    """Run ``tick(timing) -> bool`` at ``rate_hz`` until it returns False."""
+    """Run ``tick(timing) -> bool`` at ``rate_hz`` until it returns False.
+
+    One Loop serves a whole session: each :meth:`run` (a phase of the plan) continues
+    the same deadline grid and the same statistics, so the time spent between two runs
+    shows up as lateness or missed deadlines instead of vanishing. In real time the
+    garbage collector is collected and frozen once, at the first run, and kept off
+    until :meth:`close`.
+    """
 
     def __init__(self, rate_hz: float = 1000.0, pacing: str = "virtual",
                  overrun_limit: int = 10, spin_s: float = 200e-6,
@@ -80,6 +87,12 @@ class Loop:
         self.overrun_limit = overrun_limit
         self.spin_s = spin_s
         self.clock = clock  # perf_counter: monotonic, and the finest clock there is
+        self.stats = TimingStats(pacing, self.period)
+        self.timing = TickTiming()
+        self._t0: float | None = None  # deadline grid origin
+        self._k = 0  # next tick's slot on the grid
+        self._consecutive = 0
+        self._gc_held = False
 
     def _wait_until(self, deadline: float) -> None:
         remaining = deadline - self.clock()
@@ -88,51 +101,65 @@ class Loop:
         while self.clock() < deadline:
             pass
 
-    def run(self, tick: Callable[[TickTiming], bool]) -> TimingStats:
-        stats = TimingStats(self.pacing, self.period)
-        timing = TickTiming()
-        realtime = self.pacing == "realtime"
-        consecutive = 0
-        gc_was_enabled = gc.isenabled()
-        if realtime:
+    def _hold_gc(self) -> None:
+        if not self._gc_held and gc.isenabled():
             gc.collect()
+            gc.freeze()  # what exists now is never scanned again
             gc.disable()
-        try:
-            t0 = self.clock()
-            k = 0
-            while True:
-                deadline = t0 + k * self.period
-                if realtime:
-                    self._wait_until(deadline)
-                start = self.clock()
-                timing.index = k
-                timing.lateness_us = (start - deadline) * 1e6 if realtime else 0.0
-                go_on = tick(timing)
-                end = self.clock()
-                compute = (end - start) * 1e6
-                timing.compute_us = compute
-                stats.compute_us.append(compute)
-                stats.lateness_us.append(timing.lateness_us)
-                if realtime and end > deadline + self.period:
-                    stats.overruns += 1
-                    timing.overruns = stats.overruns
-                    consecutive += 1
-                    stats.max_consecutive_overruns = max(stats.max_consecutive_overruns,
-                                                         consecutive)
-                    if consecutive >= self.overrun_limit:
-                        raise OverrunAbort(
-                            f"{consecutive} consecutive overruns at {1 / self.period:g} Hz "
-                            f"(last tick took {compute:.0f} us of a "
-                            f"{self.period * 1e6:.0f} us period)")
-                    # Skip the deadlines already passed: resume on the next grid slot.
-                    k_next = int((end - t0) / self.period) + 1
-                    stats.missed_deadlines += k_next - (k + 1)
-                    k = k_next - 1
-                else:
-                    consecutive = 0
-                if not go_on:
-                    return stats
-                k += 1
-        finally:
-            if realtime and gc_was_enabled:
-                gc.enable()
+            self._gc_held = True
+
+    def close(self) -> None:
+        """End of the session: give the garbage collector back."""
+        if self._gc_held:
+            gc.unfreeze()
+            gc.enable()
+            self._gc_held = False
+
+    def run(self, tick: Callable[[TickTiming], bool]) -> TimingStats:
+        stats, timing = self.stats, self.timing
+        realtime = self.pacing == "realtime"
+        if realtime:
+            self._hold_gc()
+        if self._t0 is None:
+            self._t0 = self.clock()
+        t0, period = self._t0, self.period
+        if realtime:
+            # Resume on the grid: a slot already passed between two runs is missed.
+            due = int((self.clock() - t0) / period)
+            if due > self._k:
+                stats.missed_deadlines += due - self._k
+                self._k = due
+        while True:
+            k = self._k
+            deadline = t0 + k * period
+            if realtime:
+                self._wait_until(deadline)
+            start = self.clock()
+            timing.index = k
+            timing.lateness_us = (start - deadline) * 1e6 if realtime else 0.0
+            go_on = tick(timing)
+            end = self.clock()
+            compute = (end - start) * 1e6
+            timing.compute_us = compute
+            stats.compute_us.append(compute)
+            stats.lateness_us.append(timing.lateness_us)
+            self._k = k + 1
+            if realtime and end > deadline + period:
+                stats.overruns += 1
+                timing.overruns = stats.overruns
+                self._consecutive += 1
+                stats.max_consecutive_overruns = max(stats.max_consecutive_overruns,
+                                                     self._consecutive)
+                if self._consecutive >= self.overrun_limit:
+                    raise OverrunAbort(
+                        f"{self._consecutive} consecutive overruns at {1 / period:g} Hz "
+                        f"(last tick took {compute:.0f} us of a {period * 1e6:.0f} us "
+                        "period)")
+                # Skip the deadlines already passed: resume on the next grid slot.
+                k_next = int((end - t0) / period) + 1
+                stats.missed_deadlines += k_next - self._k
+                self._k = k_next
+            else:
+                self._consecutive = 0
+            if not go_on:
+                return stats

@@ -169,6 +169,18 @@ def _allowed(key: str) -> str:
     return f"{lo:g} {'<=' if lo_incl else '<'} {key} <= {hi:g}{' ' + unit if unit else ''}"
 
 
+def in_range(key: str, value: float) -> bool:
+    lo, hi, lo_incl, _, _ = _NUMBERS[key]
+    return math.isfinite(value) and (value >= lo if lo_incl else value > lo) and value <= hi
+
+
+def check_range(key: str, value: float, where: str = "bench API") -> None:
+    """The plan file's range for ``key`` applied to a value from elsewhere (a scripted
+    plan's call, the CLI); raises PlanError with the allowed range."""
+    if not in_range(key, value):
+        raise PlanError(f"{where}: {key} = {value!r} is out of range; allowed {_allowed(key)}")
+
+
 def _type_name(value: Any) -> str:
     return {bool: "a boolean", str: "a string", int: "an integer", float: "a number",
             list: "an array", dict: "a table"}.get(type(value), type(value).__name__)

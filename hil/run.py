@@ -10,19 +10,28 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from drivers.hp6032a import SetpointRefused
+
 from . import __version__
 from .config import BenchConfig
 from .force_control import ForceDemand
+from .plan import PlanError
 from .runner import BenchSession, RunAborted, SignalAbort, run_plan
 
 
 class PlanBenchMismatch(ValueError):
     """A case asks for a setpoint outside the bench envelope (nothing was opened)."""
+
+
+class OutputError(OSError):
+    """The log directory cannot be written (checked before any device is opened)."""
 
 
 @dataclass
@@ -32,6 +41,7 @@ class RunOutcome:
     checks: list = field(default_factory=list)  # Judgement of script checks
     timing: dict = field(default_factory=dict)
     aborted: str = ""  # why the run stopped early ("" = it did not)
+    input_error: bool = False  # the run stopped on a refused value (a script's call)
     safe_failures: list[str] = field(default_factory=list)
 
     @property
@@ -91,63 +101,98 @@ def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | P
     from .runlog import RunLog
 
     check_envelope(plan, cfg)
+    if pacing == "virtual" and not cfg.simulated:
+        raise PlanBenchMismatch(
+            f"virtual pacing needs the simulated bench; {cfg.source} has real devices, which "
+            "run in real time (drop --virtual)")
     prm = load(cfg.simulation.params or None)  # the EMA data and the landing-gear geometry
     out = Path(out_dir) / log_name(plan.name)
-    attachments = [(Path(plan.source).name, plan.text.encode(), "text/plain"),
+    _check_writable(out.parent)
+    suffix = Path(plan.source).suffix
+    attachments = [(Path(plan.source).name, plan.text.encode(),
+                    "application/toml" if suffix == ".toml" else "text/x-python"),
                    (Path(prm.source).name, Path(prm.source).read_bytes(), "application/toml")]
     if cfg.source and Path(cfg.source).is_file():
         attachments.append((Path(cfg.source).name, Path(cfg.source).read_bytes(),
                             "application/toml"))
     outcome = RunOutcome(out)
-    bench = open_bench(cfg)
-    try:
-        with RunLog(out, start_epoch_ns=time.time_ns(),
-                    metadata=_metadata(plan, cfg, prm, pacing),
-                    attachments=attachments) as log:
-            session = BenchSession(bench, log, demand=ForceDemand.from_params(prm),
-                                   kx=float(_kx(prm)), pacing=pacing, rate_hz=rate_hz,
-                                   overrun_limit=overrun_limit, progress=progress)
-            log.event(0.0, 2, f"run of {plan.name} ({'simulation' if cfg.simulated else 'bench'}"
-                              f", {pacing} time)")
-            try:
-                with SignalAbort(session):
-                    if hasattr(plan, "run"):
-                        plan.run(session)  # a scripted plan
-                    else:
-                        run_plan(session, plan)
-            except (RunAborted, KeyboardInterrupt) as exc:
-                outcome.aborted = str(exc) or "interrupted"
-            except Exception as exc:  # a trip, a device error: safe first, then report
-                outcome.aborted = f"{type(exc).__name__}: {exc}"
-            finally:
-                outcome.safe_failures = session.safe()
-                # A few ticks so the safe state reaches the devices and the log (the
-                # interlocks are done: a dead link must not keep that out of the log).
-                session.abort_requested.clear()
-                session.interlocks = ()
+    abort = threading.Event()
+    # From the first device opened to the last one closed, SIGINT/SIGTERM only *request*
+    # an abort: a second Ctrl-C must not cut the making-safe or the log's end short.
+    with SignalAbort(abort):
+        bench = open_bench(cfg)
+        try:
+            with RunLog(out, start_epoch_ns=time.time_ns(),
+                        metadata=_metadata(plan, cfg, prm, pacing),
+                        attachments=attachments) as log:
+                session = BenchSession(bench, log, demand=ForceDemand.from_params(prm),
+                                       kx=float(_kx(prm)), pacing=pacing, rate_hz=rate_hz,
+                                       overrun_limit=overrun_limit, progress=progress,
+                                       abort=abort)
                 try:
-                    session.wait(0.05)
-                except Exception:  # the link that tripped may be the one that is dead
-                    pass
-                if outcome.aborted:
-                    log.event(session.t, 4, f"run aborted: {outcome.aborted}; bench made "
-                                            "safe (load off, EMA stopped, supply output off)")
-                outcome.results = session.results
-                outcome.checks = session.checks
-                outcome.timing = session.timing.summary()
-                tm = outcome.timing
-                log.metadata("timing", {k: f"{v:.6g}" for k, v in tm.items()})
-                log.event(session.t, 2, f"loop timing ({pacing}): {tm['ticks']} ticks, "
-                          f"lateness p50/p99/max {tm['lateness_p50_us']:.0f}/"
-                          f"{tm['lateness_p99_us']:.0f}/{tm['lateness_max_us']:.0f} us, "
-                          f"{tm['overruns']} overruns")
-                log.event(session.t, 2 if outcome.passed else 3,
-                          f"run {'PASSED' if outcome.passed else 'FAILED'}: "
-                          f"{sum(r.passed for r in outcome.results)}/{len(outcome.results)} "
-                          "strokes passed")
-    finally:
-        bench.close()
+                    _run(session, plan, outcome, log, cfg, pacing)
+                finally:
+                    session.loop.close()
+        finally:
+            bench.close()
     return outcome
+
+
+def _check_writable(folder: Path) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".hil-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise OutputError(f"cannot write run logs to {folder}: {exc.strerror or exc}") from None
+
+
+def _run(session: BenchSession, plan, outcome: RunOutcome, log, cfg: BenchConfig,
+         pacing: str) -> None:
+    """The plan, then (whatever happened) the safe state, the verdicts and the timing."""
+    log.event(0.0, 2, f"run of {plan.name} ({'simulation' if cfg.simulated else 'bench'}, "
+                      f"{pacing} pacing)")
+    try:
+        if hasattr(plan, "run"):
+            plan.run(session)  # a scripted plan
+        else:
+            run_plan(session, plan)
+    except (RunAborted, KeyboardInterrupt) as exc:
+        outcome.aborted = str(exc) or "interrupted"
+    except (PlanError, SetpointRefused) as exc:  # a script asked for something refused
+        outcome.aborted = str(exc)
+        outcome.input_error = True
+    except Exception as exc:  # a trip, a device error: safe first, then report
+        outcome.aborted = f"{type(exc).__name__}: {exc}"
+    finally:
+        outcome.safe_failures = session.safe()
+        # A few ticks so the safe state reaches the devices and the log (the interlocks
+        # are done: a dead link must not keep that out of the log).
+        session.abort_requested.clear()
+        session.interlocks = ()
+        session.tripped = ""
+        try:
+            session.wait(0.05)
+        except Exception:  # the link that tripped may be the one that is dead
+            pass
+        if outcome.aborted:
+            log.event(session.t, 4, f"run aborted: {outcome.aborted}; bench made safe "
+                                    "(load off, EMA stopped, supply output off)")
+        outcome.results = session.results
+        outcome.checks = session.checks
+        outcome.timing = session.timing.summary()
+        tm = outcome.timing
+        log.metadata("timing", {k: f"{v:.6g}" for k, v in tm.items()})
+        log.event(session.t, 2, f"loop timing ({pacing}): {tm['ticks']} ticks, lateness "
+                                f"p50/p99/max {tm['lateness_p50_us']:.0f}/"
+                                f"{tm['lateness_p99_us']:.0f}/{tm['lateness_max_us']:.0f} us, "
+                                f"{tm['overruns']} overruns")
+        log.event(session.t, 2 if outcome.passed else 3,
+                  f"run {'PASSED' if outcome.passed else 'FAILED'}: "
+                  f"{sum(r.passed for r in outcome.results)}/{len(outcome.results)} strokes "
+                  "passed" + (f", {sum(c.passed for c in outcome.checks)}/"
+                              f"{len(outcome.checks)} checks" if outcome.checks else ""))
 
 
 def _kx(prm) -> float:

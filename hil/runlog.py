@@ -195,12 +195,17 @@ MEASURED = {
 VERDICT = _object("Verdict", "The judgement of one stroke, written once per judged stroke.", {
     "t_s": T_S,
     "case": _string("the plan's case name"),
-    "stroke": _string("stroke direction", STROKES),
+    "stroke": _string("stroke direction, or 'check' for a scripted plan's own check",
+                      (*STROKES, "check")),
     "passed": _boolean("every measurement passed"),
     "measurements": {"type": "object", "properties": {}, "additionalProperties": MEASURED,
-                     "description": "measurement name (hil.criteria.MEASUREMENTS) -> "
-                                    "{value, unit, low, high, passed}"},
-})
+                     "description": "judged measurement name (hil.criteria.MEASUREMENTS, or "
+                                    "a check's name) -> {value, unit, low, high, passed}"},
+    "values": {"type": "object", "properties": {}, "additionalProperties": {"type": "number"},
+               "description": "every measurement of the stroke, judged or not: name -> "
+                              "value in the unit of hil.criteria.MEASUREMENTS (null: not "
+                              "measured)"},
+}, optional=("values",))
 # foxglove.Log, as published in foxglove/schemas (schemas/jsonschema/Log.json).
 FOXGLOVE_LOG = {
     "title": "foxglove.Log", "description": "A log message", "type": "object",
@@ -249,16 +254,16 @@ def _json_default(obj: Any) -> Any:
     return tolist()
 
 
-def _finite(obj: Any) -> Any:
+def finite(obj: Any) -> Any:
     """``obj`` with every non-finite float replaced by None (JSON null)."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, Mapping):
-        return {k: _finite(v) for k, v in obj.items()}
+        return {k: finite(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
+        return [finite(v) for v in obj]
     tolist = getattr(obj, "tolist", None)  # numpy values, as _json_default converts them
-    return obj if tolist is None else _finite(tolist())
+    return obj if tolist is None else finite(tolist())
 
 
 # check_circular off: messages are trees, and the check costs on every write.
@@ -272,7 +277,7 @@ def encode_message(msg: Mapping[str, Any]) -> bytes:
     the encoded text, so finite messages pay nothing more."""
     text = _ENCODE(msg)
     if "NaN" in text or "Infinity" in text:  # may be a string value: then nothing changes
-        text = _ENCODE(_finite(msg))
+        text = _ENCODE(finite(msg))
     return text.encode()
 
 

@@ -35,7 +35,8 @@ from drivers.hp6032a import Status
 from .criteria import Limit, judge_all
 from .force_control import ForceControlConfig, ForceController, ForceDemand
 from .interlocks import Interlock, Reading, Trip, default_interlocks
-from .loop import Loop, TickTiming, TimingStats
+from .loop import Loop, TickTiming
+from .plan import check_range
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 ARM_S = 0.3  # force ramp-in with the EMA braked [s]
@@ -138,7 +139,8 @@ class BenchSession:
                  force_cfg: ForceControlConfig | None = None, pacing: str = "virtual",
                  rate_hz: float = 1000.0, overrun_limit: int = 10,
                  interlocks: tuple[Interlock, ...] | None = None,
-                 progress: Callable[[dict], None] | None = None):
+                 progress: Callable[[dict], None] | None = None,
+                 abort: threading.Event | None = None):
         self.bench = bench
         self.log = log
         self.demand = demand
@@ -150,9 +152,10 @@ class BenchSession:
         self.progress = progress
         self.results: list[StrokeResult] = []
         self.checks: list = []  # Judgements of script-level check() calls
-        self.timing = TimingStats(pacing, self.dt)
+        self.timing = self.loop.stats  # the whole session's (the loop is persistent)
+        self.tripped = ""  # why the bench was made safe mid-plan ("" = it was not)
         self.t0 = bench.clock()
-        self.abort_requested = threading.Event()
+        self.abort_requested = abort if abort is not None else threading.Event()
         # Force-loop state driven by the phases.
         self.nz = 0.0
         self.load_scale = 0.0  # 0..1 ramp of the demand
@@ -173,6 +176,9 @@ class BenchSession:
 
     def _run(self, until: Callable[[], bool], timeout_s: float, what: str) -> bool:
         """Run the loop until ``until()`` is true (True) or ``timeout_s`` passed (False)."""
+        if self.tripped:
+            raise RunAborted(f"the bench was made safe earlier ({self.tripped}); "
+                             f"refusing {what}")
         t_stop = self.t + timeout_s
         done = [False]
 
@@ -185,18 +191,19 @@ class BenchSession:
                 return False
             return self.t < t_stop - 1e-9
 
-        stats = self.loop.run(tick)
-        self.timing.compute_us += stats.compute_us
-        self.timing.lateness_us += stats.lateness_us
-        self.timing.overruns += stats.overruns
-        self.timing.missed_deadlines += stats.missed_deadlines
-        self.timing.max_consecutive_overruns = max(self.timing.max_consecutive_overruns,
-                                                   stats.max_consecutive_overruns)
+        try:
+            self.loop.run(tick)
+        except BaseException as exc:
+            # Safe where it happens: a script that catches the trip must not go on with
+            # the servo loaded. Every later bench call is refused.
+            self.tripped = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            self.safe()
+            raise
         return done[0]
 
     def _tick(self, timing: TickTiming) -> None:
         b = self.bench
-        b.step()
+        b.step_in()
         fb = self.fb = b.acu.feedback()
         ls = b.load.read()
         sample = b.monitor.latest() if b.monitor is not None else None
@@ -219,6 +226,7 @@ class BenchSession:
             valve = 0.0
             self.fc.reset()
         b.load.set_valve(valve)
+        b.step_out()  # the command leaves in the tick it was computed from
 
         log = self.log
         log.write("/ema/state", t, {
@@ -267,6 +275,10 @@ class BenchSession:
         """Program the supply (ISET, VSET, output on) and wait for CV at VSET, then
         ``settle_s`` more. Out-of-range values are refused by the driver before
         anything is sent."""
+        if self.abort_requested.is_set():
+            raise RunAborted("stopped by the operator before the supply was set")
+        if self.tripped:
+            raise RunAborted(f"the bench was made safe earlier ({self.tripped})")
         psu = self.bench.supply
         psu.check_setpoints(vdc, current_limit_a)
         psu.set_current(current_limit_a)
@@ -298,6 +310,8 @@ class BenchSession:
         """One extension ("extend") or retraction ("retract") under ``Nz * F_1g``."""
         if direction not in ("extend", "retract"):
             raise ValueError(f"direction must be 'extend' or 'retract', not {direction!r}")
+        check_range("nz", nz)  # the plan file's ranges hold for scripts too
+        check_range("stroke_timeout_s", timeout_s)
         acu = self.bench.acu
         self._case, self._stroke = case, direction
         vdc = self._supply.voltage_v if self._supply else float("nan")
@@ -339,7 +353,8 @@ class BenchSession:
         self._phase("judged", nz, vdc)
         self.log.write("/verdict", self.t, {
             "t_s": self.t, "case": case, "stroke": direction, "passed": res.passed,
-            "measurements": {j.name: j.as_dict() for j in res.judgements}})
+            "measurements": {j.name: j.as_dict() for j in res.judgements},
+            "values": {k: (v if math.isfinite(v) else None) for k, v in m.items()}})
         self.log.event(self.t, 2 if res.passed else 3,
                        f"{case}: {direction} {'PASS' if res.passed else 'FAIL'}"
                        + "".join(f"; {j.name} {j.value:.4g} {j.unit} outside limits"
@@ -368,6 +383,9 @@ class BenchSession:
             j = replace(j, unit=unit)
         ok = j.passed
         self.checks.append(j)
+        self.log.write("/verdict", self.t, {"t_s": self.t, "case": self._case or "script",
+                                            "stroke": "check", "passed": ok,
+                                            "measurements": {name: j.as_dict()}})
         self.log.event(self.t, 2 if ok else 3, f"check {name} = {value:.4g} {unit}: "
                                                f"{'PASS' if ok else 'FAIL'}")
         return j
@@ -385,6 +403,7 @@ class BenchSession:
     def safe(self) -> list[str]:
         """Unload, stop the EMA, supply output off (each tried even if one fails)."""
         self.loaded = False
+        self.load_scale = 0.0
         return self.bench.safe()
 
 
@@ -398,11 +417,12 @@ def run_plan(session: BenchSession, plan) -> None:
 
 
 class SignalAbort:
-    """While active, SIGTERM (and SIGINT) request an orderly abort: the loop notices
-    within one tick, and the runner makes the bench safe and finishes the log."""
+    """While active, SIGTERM (and SIGINT) request an orderly abort by setting ``abort``:
+    the loop notices within one tick, and the runner makes the bench safe and finishes
+    the log. A second signal does nothing more (the making-safe must complete)."""
 
-    def __init__(self, session: BenchSession):
-        self.session = session
+    def __init__(self, abort: threading.Event):
+        self.abort = abort
         self._old: dict[int, object] = {}
 
     def __enter__(self):
@@ -412,7 +432,7 @@ class SignalAbort:
         return self
 
     def _handler(self, signum, frame):
-        self.session.abort_requested.set()
+        self.abort.set()
 
     def __exit__(self, *exc):
         for sig, old in self._old.items():
