@@ -28,6 +28,14 @@ Example (a real bench)::
     interface = "socketcan"
     channel = "can1"
     load_cell_n_per_mv_v = 5000.0
+
+    [force_control]            # the rig's own servo: gains and nominal hydraulics
+    piston_area = 6.4e-4
+    valve_flow_gain = 8.91e-8
+
+    [loop]
+    rate_hz = 1000.0
+    overrun_limit = 10
 """
 
 from __future__ import annotations
@@ -44,6 +52,8 @@ from pyvisa import rname
 from drivers.can_bus import CanConfig
 from drivers.load_servo import LoadIoConfig
 
+from .force_control import ForceControlConfig
+
 _IO = LoadIoConfig()  # the driver's defaults are the bench file's defaults
 
 
@@ -55,6 +65,7 @@ class ConfigError(ValueError):
 Rule = tuple[type, float, float] | tuple[str, ...] | type
 
 CAN_INTERFACES = tuple(sorted(can.VALID_INTERFACES))  # python-can's own name table
+SECTIONS = ("supply", "acu", "load_servo", "simulation", "loop", "force_control")
 
 
 @dataclass(frozen=True)
@@ -136,12 +147,22 @@ class SimulationConfig:
 
 
 @dataclass(frozen=True)
+class LoopConfig:
+    rate_hz: float = 1000.0  # bench loop rate; in simulation the world ticks at 1 / rate
+    overrun_limit: int = 10  # consecutive overruns that abort a real-time run
+
+    RULES = {"rate_hz": (float, 10.0, 10_000.0), "overrun_limit": (int, 1, 100_000)}
+
+
+@dataclass(frozen=True)
 class BenchConfig:
     supply: SupplyConfig = field(default_factory=SupplyConfig)
     acu: CanDeviceConfig = field(default_factory=lambda: CanDeviceConfig(channel="hil-acu"))
     load_servo: LoadServoConfig = field(
         default_factory=lambda: LoadServoConfig(channel="hil-load-io"))
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    force_control: ForceControlConfig = field(default_factory=ForceControlConfig)
     source: str = "(built-in all-simulation default)"
 
     @property
@@ -152,7 +173,7 @@ class BenchConfig:
     def as_dict(self) -> dict[str, Any]:
         """Plain data for log metadata."""
         out: dict[str, Any] = {"source": self.source}
-        for sec in ("supply", "acu", "load_servo", "simulation"):
+        for sec in SECTIONS:
             obj = getattr(self, sec)
             out[sec] = {f.name: getattr(obj, f.name) for f in fields(obj)}
         return out
@@ -206,8 +227,7 @@ def load_bench(path: str | Path | None) -> BenchConfig:
         raise ConfigError(f"{p}: cannot read the bench configuration: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    sections = {"supply": base.supply, "acu": base.acu, "load_servo": base.load_servo,
-                "simulation": base.simulation}
+    sections = {sec: getattr(base, sec) for sec in SECTIONS}
     out = {}
     for sec, table in doc.items():
         if sec not in sections:
@@ -238,13 +258,19 @@ def _cross_check(cfg: BenchConfig, p: str) -> None:
         cfg.load_servo.io_config()
     except ValueError as exc:
         raise ConfigError(f"{p}: [load_servo]: {exc}") from None
-    if cfg.simulation.params:
+    if cfg.simulated:
         from sim_targets.ema import ParameterError, load
 
         try:
-            load(cfg.simulation.params)
+            prm = load(cfg.simulation.params or None)
         except ParameterError as exc:
             raise ConfigError(f"{p}: [simulation].params: {exc}") from None
+        step = prm["simulation", f"{cfg.simulation.fidelity}_step"]
+        n = 1.0 / cfg.loop.rate_hz / step
+        if abs(n - round(n)) > 1e-6 * n:
+            raise ConfigError(f"{p}: [loop].rate_hz = {cfg.loop.rate_hz:g} Hz: in simulation "
+                              f"the loop period must be a whole number of "
+                              f"{cfg.simulation.fidelity} plant steps ({step:g} s)")
     sims = {"supply": cfg.supply.simulated, "acu": cfg.acu.simulated,
             "load_servo": cfg.load_servo.simulated}
     if len(set(sims.values())) > 1:

@@ -184,7 +184,10 @@ def _open_sim(cfg: BenchConfig, devices) -> Bench:
     from sim_targets.world import SimWorld
 
     prm = load(cfg.simulation.params or None)
-    world = SimWorld(prm, fidelity=cfg.simulation.fidelity)
+    try:
+        world = SimWorld(prm, fidelity=cfg.simulation.fidelity, tick=1.0 / cfg.loop.rate_hz)
+    except ValueError as exc:  # a loop period that is not whole plant steps
+        raise ValueError(f"[loop].rate_hz {cfg.loop.rate_hz:g} Hz in {cfg.source}: {exc}") from None
     bench = Bench(cfg, lambda: world.t, world=world)
     # Virtual CAN channels are process-wide: a per-bench suffix keeps two benches in one
     # process (tests, a what-if beside a run) from hearing each other.

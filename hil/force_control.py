@@ -25,7 +25,8 @@ class ForceControlConfig:
     """Gains and the load servo's nominal hydraulics (for the feed-forward).
 
     Defaults are tuned on the shipped servo model (sim_targets/ema/params.toml,
-    [load_servo]); a real bench enters its own servo's values in the bench file.
+    [load_servo]); a real bench enters its own servo's values in the bench file's
+    ``[force_control]`` section (hil/config.py validates them with ``RULES``).
     """
 
     kp: float = 6.0e-5  # valve command per N of force error
@@ -38,7 +39,8 @@ class ForceControlConfig:
     valve_limit: float = 1.0  # |valve command| limit (normalised spool travel)
     # Rod velocity extrapolated this many ticks ahead: the speed arrives one tick late over
     # CAN, the valve command acts one tick later, and the 150 Hz spool lags ~1.5 ms more.
-    # Measured on the simulated bench (Nz 1, 28 V extension): 0 -> 1.43 %, 3 -> 0.84 % RMS.
+    # Measured on the simulated bench (Nz 1, 28 V extension, force-tracking RMS error):
+    # lead 1 -> 0.64 %, 2 -> 0.46 %, 3 -> 0.39 %; higher PI gains instead go unstable.
     ff_lead: float = 3.0
 
     RULES = {"kp": (float, 0.0, 1.0), "ki": (float, 0.0, 100.0), "kff": (float, 0.0, 2.0),

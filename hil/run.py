@@ -93,7 +93,7 @@ def _metadata(plan, cfg: BenchConfig, prm, pacing: str) -> dict[str, dict[str, s
 
 
 def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | Path = "logs",
-            progress=None, rate_hz: float = 1000.0, overrun_limit: int = 10) -> RunOutcome:
+            progress=None, overrun_limit: int | None = None) -> RunOutcome:
     """Run ``plan`` (a loaded TOML or script plan) on the bench ``cfg``."""
     from sim_targets.ema import load
 
@@ -126,8 +126,10 @@ def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | P
                         metadata=_metadata(plan, cfg, prm, pacing),
                         attachments=attachments) as log:
                 session = BenchSession(bench, log, demand=ForceDemand.from_params(prm),
-                                       kx=float(_kx(prm)), pacing=pacing, rate_hz=rate_hz,
-                                       overrun_limit=overrun_limit, progress=progress,
+                                       kx=float(_kx(prm)), pacing=pacing,
+                                       rate_hz=cfg.loop.rate_hz,
+                                       overrun_limit=overrun_limit or cfg.loop.overrun_limit,
+                                       force_cfg=cfg.force_control, progress=progress,
                                        abort=abort)
                 try:
                     _run(session, plan, outcome, log, cfg, pacing)
@@ -167,13 +169,14 @@ def _run(session: BenchSession, plan, outcome: RunOutcome, log, cfg: BenchConfig
         outcome.aborted = f"{type(exc).__name__}: {exc}"
     finally:
         outcome.safe_failures = session.safe()
-        # A few ticks so the safe state reaches the devices and the log (the interlocks
-        # are done: a dead link must not keep that out of the log).
+        # Ticks so the safe state reaches the devices and the log, including one supply
+        # reading after output off (the interlocks are done: a dead link must not keep
+        # that out of the log).
         session.abort_requested.clear()
         session.interlocks = ()
         session.tripped = ""
         try:
-            session.wait(0.05)
+            session.wait(cfg.supply.monitor_period + 0.02)
         except Exception:  # the link that tripped may be the one that is dead
             pass
         if outcome.aborted:

@@ -47,6 +47,9 @@ def test_shipped_bench_files_are_valid():
     ("[load_servo]\nlvdt_m_per_v = 0.0\n", ["[load_servo]", "lvdt_m_per_v", "non-zero"]),
     ("[load_servo]\nprotocol = 'modbus'\n", ["[load_servo].protocol", "'canopen'"]),
     ("[load_servo]\nnode_id = 200\n", ["[load_servo].node_id", "1..127"]),
+    ("[loop]\nrate_hz = 3000\n", ["[loop].rate_hz", "whole number"]),
+    ("[force_control]\nkpp = 1\n", ["unknown key [force_control].kpp", "ff_lead"]),
+    ("[force_control]\nkp = -1\n", ["[force_control].kp", "0..1"]),
 ])
 def test_bad_files_name_the_file_the_key_and_the_reason(tmp_path, text, words):
     p = write(tmp_path, text)

@@ -105,6 +105,42 @@ def test_the_log_is_complete_and_readable(six_case):
     assert phases.count("moving") == 12 and phases.count("unloaded") == 12
 
 
+def test_the_real_log_validates_and_both_mcap_readers_agree(six_case):
+    """What hil run wrote (not a synthetic log): every message against its channel's
+    schema, the indexed reader and the stream reader message for message."""
+    from mcap.reader import make_reader
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+    from test_runlog import _validate
+
+    outcome, _ = six_case
+    with open(outcome.log_path, "rb") as f:
+        indexed = []
+        for schema, channel, msg in make_reader(f).iter_messages():
+            data = json.loads(msg.data)
+            assert not _validate(data, json.loads(schema.data)), (channel.topic, data)
+            indexed.append((channel.topic, msg.log_time))
+    channels, streamed = {}, []
+    with open(outcome.log_path, "rb") as f:
+        for r in StreamReader(f).records:
+            if isinstance(r, Channel):
+                channels[r.id] = r.topic
+            elif isinstance(r, Message):
+                streamed.append((channels[r.channel_id], r.log_time))
+    assert len(indexed) > 300_000
+    assert sorted(indexed) == sorted(streamed)
+
+
+def test_the_real_log_reads_in_mcap_core_under_node(six_case):
+    from test_runlog import _node_counts
+
+    outcome, _ = six_case
+    info = read_log(outcome.log_path)
+    counts = {c.topic: c.message_count for c in info.channels}
+    out = _node_counts(outcome.log_path)
+    assert {t: v["count"] for t, v in out["indexed"]["topics"].items()} == counts
+
+
 def test_log_info_cli(six_case, capsys):
     outcome, _ = six_case
     assert main(["log", "info", str(outcome.log_path), "--json"]) == 0
@@ -237,6 +273,12 @@ def test_sigterm_leaves_the_bench_safe_and_the_log_finished(tmp_path):
     assert info.complete  # finished, with its summary and index
     events = [m["message"] for _, _, m in iter_messages(log, ("/events",))]
     assert any("bench made safe" in e for e in events)
+    tail = {}
+    for topic, _, msg in iter_messages(log, ("/supply", "/load/force", "/ema/state")):
+        tail[topic] = msg
+    assert "CV" not in tail["/supply"]["flags"] and tail["/supply"]["voltage_v"] < 27.0
+    assert tail["/load/force"]["bypass_open"] and tail["/load/force"]["valve_cmd"] == 0.0
+    assert tail["/ema/state"]["acu_mode"] in ("HALTED", "UP", "DOWN")  # braked
 
 
 def test_overruns_abort_the_realtime_loop():
@@ -253,6 +295,67 @@ def test_virtual_loop_has_no_lateness():
     stats = Loop(1000.0, "virtual").run(lambda timing: len(n) < 99 and not n.append(1))
     s = stats.summary()
     assert s["ticks"] == 100 and s["lateness_max_us"] == 0.0 and s["overruns"] == 0
+
+
+def test_the_scripted_example_runs_through_the_same_runner(tmp_path):
+    outcome = execute(load_plan(ROOT / "plans" / "scripted_example.py"), sim_bench(),
+                      out_dir=tmp_path)
+    assert outcome.passed, outcome.aborted
+    assert len(outcome.results) == 6 and len(outcome.checks) == 1
+    verdicts = read_log(outcome.log_path).verdicts
+    assert [v["stroke"] for v in verdicts].count("check") == 1
+    assert all("values" in v for v in verdicts if v["stroke"] != "check")
+
+
+def test_a_swallowed_trip_leaves_the_bench_safe_and_refuses_more(tmp_path):
+    from hil.interlocks import Trip
+
+    seen = {}
+
+    def run(bench):
+        bench.supply(28.0, 30.0, settle_s=0.1)
+        bench.bench.sim_targets["load_servo"].silent = True
+        try:
+            bench.stroke("extend", 1.0, timeout_s=5.0, case="a")
+        except Trip as exc:  # a careless script
+            seen["trip"] = str(exc)
+            seen["loaded"] = bench.loaded
+            seen["bypass"] = bench.bench.load.bypass_open
+        bench.stroke("retract", 1.0, case="b")  # must be refused
+
+    outcome = execute(ScriptPlan("swallow", "", tmp_path / "s.py", "", run), sim_bench(),
+                      out_dir=tmp_path)
+    assert "load-io-link" in seen["trip"]
+    assert seen["loaded"] is False and seen["bypass"] is True  # safe where it tripped
+    assert "made safe earlier" in outcome.aborted and not outcome.passed
+
+
+def test_a_scripted_out_of_range_value_is_an_input_error(tmp_path, capsys):
+    p = tmp_path / "neg.py"
+    p.write_text("def run(bench):\n    bench.supply(28.0, 30.0, settle_s=0.1)\n"
+                 "    bench.stroke('extend', -3.5)\n")
+    assert main(["run", str(p), "--fidelity", "averaged", "--out", str(tmp_path)]) == 3
+    assert "nz = -3.5 is out of range" in capsys.readouterr().out
+
+
+def test_virtual_pacing_is_refused_on_a_real_bench(capsys, monkeypatch):
+    import hil.devices
+
+    monkeypatch.setattr(hil.devices, "open_bench", lambda *a, **k: pytest.fail("opened"))
+    assert main(["run", str(SIX_CASE), "--bench", str(ROOT / "benches" / "example-real.toml"),
+                 "--virtual"]) == 3
+    assert "virtual pacing needs the simulated bench" in capsys.readouterr().err
+
+
+def test_an_unwritable_log_directory_is_refused_before_any_device(tmp_path, capsys,
+                                                                  monkeypatch):
+    import hil.devices
+
+    monkeypatch.setattr(hil.devices, "open_bench", lambda *a, **k: pytest.fail("opened"))
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["run", str(SIX_CASE), "--out", str(blocker / "logs")]) == 3
+    assert "cannot write run logs" in capsys.readouterr().err
 
 
 @pytest.mark.slow
