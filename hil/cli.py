@@ -21,8 +21,6 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_INPUT, EXIT_DEVICE = 0, 1, 2, 3, 4
 EXIT_CODES = ("Exit codes: 0 ok, 1 run or check failed, 2 usage error, 3 bad input "
               "(file, value, refused setpoint), 4 device error (timeout, error reply).")
 
-NZ_RANGE = (0.0, 10.0)
-VDC_RANGE = (0.0, 60.0)  # the HP 6032A's output range
 
 
 class InputError(Exception):
@@ -42,16 +40,18 @@ def _lazy(name: str):
     return call
 
 
-def _bounded(name: str, lo: float, hi: float, unit: str):
+def _bounded(key: str):
+    """An option parsed with the plan file's range for ``key`` (one table for both)."""
+    from .plan import allowed, in_range
+
     def parse(text: str) -> float:
         try:
             v = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not lo <= v <= hi or (name == "--vdc" and v == 0.0):
-            raise argparse.ArgumentTypeError(
-                f"{name} {v:g} {unit} is out of range; allowed {lo:g}..{hi:g} {unit}"
-                + (" (and above 0)" if name == "--vdc" else ""))
+            raise argparse.ArgumentTypeError(f"--{key} must be a number, got {text!r}") from None
+        if not in_range(key, v):
+            raise argparse.ArgumentTypeError(f"--{key} {v:g} is out of range; allowed "
+                                             f"{allowed(key)}")
         return v
     return parse
 
@@ -138,10 +138,10 @@ def build_parser() -> argparse.ArgumentParser:
                "the load, negative when the load drives the actuator). Signs in traces "
                "follow the paper: the motor speed is negative while extending.",
         formatter_class=argparse.RawDescriptionHelpFormatter)
-    sim.add_argument("--nz", required=True, type=_bounded("--nz", *NZ_RANGE, "g"),
-                     help="vertical load factor Nz (0..10); 1 = the leg's own weight")
-    sim.add_argument("--vdc", required=True, type=_bounded("--vdc", *VDC_RANGE, "V"),
-                     help="supply voltage at the ACU [V] (0..60; nominal 28)")
+    sim.add_argument("--nz", required=True, type=_bounded("nz"),
+                     help="vertical load factor Nz (0 < Nz <= 10); 1 = the leg's own weight")
+    sim.add_argument("--vdc", required=True, type=_bounded("vdc"),
+                     help="supply voltage at the ACU [V] (0 < Vdc <= 60; nominal 28)")
     sim.add_argument("--direction", required=True, choices=("extend", "retract"),
                      help="extend = landing gear down (move-down), retract = up (move-up)")
     sim.add_argument("--fidelity", choices=("switching", "averaged"), default="switching",

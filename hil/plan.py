@@ -164,7 +164,7 @@ _CASE_KEYS = ("name", "nz", "vdc", "current_limit_a", "stroke_timeout_s", "strok
 _LIMIT_KEYS = ("min", "max", "equals", "direction")
 
 
-def _allowed(key: str) -> str:
+def allowed(key: str) -> str:
     lo, hi, lo_incl, unit, _ = _NUMBERS[key]
     return f"{lo:g} {'<=' if lo_incl else '<'} {key} <= {hi:g}{' ' + unit if unit else ''}"
 
@@ -178,7 +178,7 @@ def check_range(key: str, value: float, where: str = "bench API") -> None:
     """The plan file's range for ``key`` applied to a value from elsewhere (a scripted
     plan's call, the CLI); raises PlanError with the allowed range."""
     if not in_range(key, value):
-        raise PlanError(f"{where}: {key} = {value!r} is out of range; allowed {_allowed(key)}")
+        raise PlanError(f"{where}: {key} = {value!r} is out of range; allowed {allowed(key)}")
 
 
 def _type_name(value: Any) -> str:
@@ -216,10 +216,10 @@ class _Reader:
         return float(value)
 
     def ranged(self, where: str, key: str, value: Any) -> float:
-        v = self.number(where, value, f"a number with {_allowed(key)}")
+        v = self.number(where, value, f"a number with {allowed(key)}")
         lo, hi, lo_incl, _, _ = _NUMBERS[key]
         if not ((v >= lo if lo_incl else v > lo) and v <= hi):
-            raise self.fail(f"{where} = {value!r} is out of range; allowed {_allowed(key)}")
+            raise self.fail(f"{where} = {value!r} is out of range; allowed {allowed(key)}")
         return v
 
     def name(self, where: str, value: Any) -> str:
@@ -311,7 +311,7 @@ def _case(r: _Reader, n: int, raw: Any, defaults: dict[str, Any],
         else:
             also = " (or in [defaults])" if key in _DEFAULT_KEYS else ""
             raise r.fail(f"missing key {where}.{key}{also}: the {_NUMBERS[key][4]}, a "
-                         f"number with {_allowed(key)}")
+                         f"number with {allowed(key)}")
     directions = (r.directions(f"{where}.strokes", tab["strokes"]) if "strokes" in tab
                   else defaults["strokes"])
     merged = dict(default_criteria)

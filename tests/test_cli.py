@@ -40,8 +40,8 @@ def test_simulate_prints_a_readable_summary(tmp_path):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["--nz", "-1", "--vdc", "28"], "--nz -1 g is out of range; allowed 0..10 g"),
-    (["--nz", "1", "--vdc", "70"], "--vdc 70 V is out of range; allowed 0..60 V"),
+    (["--nz", "-1", "--vdc", "28"], "--nz -1 is out of range; allowed 0 < nz <= 10"),
+    (["--nz", "1", "--vdc", "70"], "--vdc 70 is out of range; allowed 0 < vdc <= 60 V"),
     (["--nz", "one", "--vdc", "28"], "--nz must be a number"),
 ])
 def test_simulate_refuses_bad_values(args, needle):
