@@ -243,6 +243,29 @@ TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic("/events", "foxglove.Log", FOXGLOVE_LOG),
 )}
 
+# A replay's comparison log: the recorded channels as they were, plus the model's.
+MODEL_ERROR = _object("ModelError", "Model minus record, once per tick of a replayed stroke.", {
+    "t_s": T_S,
+    "position_mm": _number("model - recorded rod position [mm]"),
+    "speed_rpm": _number("model - recorded motor speed [rpm]"),
+    "phase_current_arms": _number("model - recorded rms phase current [A rms]"),
+    "idc_a": _number("model - recorded DC bus current [A]"),
+})
+REPLAY_STROKE = _object("ReplayStroke", "A replayed stroke's comparison, one per stroke.", {
+    "t_s": T_S,
+    "case": _string("the plan's case name"),
+    "stroke": _string("stroke direction", STROKES),
+    "signals": {"type": "object", "properties": {}, "additionalProperties": {
+        "type": "object", "properties": {}, "description": "rmse, max_error, correlation, "
+        "where (phase, t_s, drive_mode of the largest error)"},
+        "description": "signal name -> comparison figures"},
+})
+REPLAY_TOPICS: dict[str, Topic] = {**TOPICS, **{t.name: t for t in (
+    Topic("/model/ema/state", "ema_hil.EmaState", EMA_STATE),
+    Topic("/model/error", "ema_hil.ModelError", MODEL_ERROR),
+    Topic("/replay/stroke", "ema_hil.ReplayStroke", REPLAY_STROKE),
+)}}
+
 
 # --- writing ------------------------------------------------------------------------------
 
@@ -298,7 +321,9 @@ class RunLog:
     def __init__(self, path: str | os.PathLike[str], *, start_epoch_ns: int,
                  metadata: Mapping[str, Mapping[str, str]],
                  attachments: Iterable[tuple[str, str | bytes | os.PathLike[str], str]] = (),
-                 flush_period_s: float = 0.5, profile: str = ""):
+                 flush_period_s: float = 0.5, profile: str = "",
+                 topics: Mapping[str, Topic] | None = None):
+        topics = TOPICS if topics is None else topics
         if not (isinstance(start_epoch_ns, int) and start_epoch_ns >= 0):
             raise ValueError(f"start_epoch_ns must be an int >= 0, got {start_epoch_ns!r}")
         if not (flush_period_s > 0 and math.isfinite(flush_period_s)):
@@ -316,7 +341,7 @@ class RunLog:
                                   compression=CompressionType.ZSTD)
             self._writer.start(profile=profile, library=LIBRARY)
             self._channels: dict[str, int] = {}
-            for topic in TOPICS.values():
+            for topic in topics.values():
                 schema_id = self._writer.register_schema(
                     topic.schema_name, "jsonschema", json.dumps(topic.schema).encode())
                 self._channels[topic.name] = self._writer.register_channel(
