@@ -123,6 +123,57 @@ def build_parser() -> argparse.ArgumentParser:
     li.add_argument("log", metavar="LOG")
     li.add_argument("--json", action="store_true", help="print one JSON object instead")
     li.set_defaults(func=_lazy("cmd_log_info"))
+    lr = lsub.add_parser("recover", help="an indexed, finished copy of a log cut short",
+                         description="A run killed mid-way (SIGKILL, power cut) leaves an "
+                                     "MCAP without summary or index. Copy its intact part "
+                                     "into a finished file any MCAP reader opens, and say "
+                                     "how much of the run it holds.")
+    lr.add_argument("log", metavar="LOG")
+    lr.add_argument("-o", "--out", required=True, metavar="OUT", help="the recovered copy")
+    lr.set_defaults(func=_lazy("cmd_log_recover"))
+
+    rp = sub.add_parser(
+        "replay", help="re-simulate a recorded run with its inputs and compare; --play",
+        description="For each stroke of a run log, drive the EMA model open loop with the "
+                    "recorded inputs (the bus voltage the ACU measured, the load-cell "
+                    "force, the ACU's move command) and compare the model's rod position, "
+                    "motor speed, rms phase current and DC current with the record: RMSE, "
+                    "largest error, correlation, and where the largest error sits (stroke "
+                    "phase, time window, drive mode; RMSE per phase and per drive mode). "
+                    "Writes a comparison MCAP (recorded channels beside /model/ema/state "
+                    "and /model/error) for a viewer to overlay. A log cut short is replayed "
+                    "as far as it goes, with a warning. --play instead re-publishes the log "
+                    "in time to Foxglove over a WebSocket on 127.0.0.1.",
+        epilog="Examples:\n  hil replay logs/<run>.mcap\n"
+               "  hil replay logs/<run>.mcap --model my_params.toml --json\n"
+               "  hil replay logs/<run>.mcap --play --speed 4\n" + EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    rp.add_argument("log", metavar="LOG")
+    rp.add_argument("--model", metavar="PARAMS", help="model parameter file (default: the "
+                    "shipped sim_targets/ema/params.toml)")
+    rp.add_argument("--fidelity", choices=("switching", "averaged"), default="averaged",
+                    help="model fidelity (default averaged: ~20x faster, same stroke)")
+    rp.add_argument("--out", metavar="DIR", default="logs",
+                    help="where the comparison MCAP goes (default logs/)")
+    rp.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    rp.add_argument("--play", action="store_true",
+                    help="re-publish the log to a live viewer instead (foxglove-sdk)")
+    rp.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
+    rp.add_argument("--port", type=int, default=8765, help="playback WebSocket port")
+    rp.set_defaults(func=_lazy("cmd_replay"))
+
+    rep = sub.add_parser(
+        "report", help="the paper's figures per stroke, verdicts and comparisons",
+        description="One PNG per stroke laid out like seed 000 Fig. 7-10 (load tracking, "
+                    "rod position, motor speed, phase current; test vs model when a "
+                    "replay is given), a summary of the verdicts and comparison metrics, "
+                    "and an index page (index.html, index.md) linking them.")
+    rep.add_argument("log", metavar="LOG")
+    rep.add_argument("--replay", metavar="REPLAY", nargs="?", const="auto",
+                     help="overlay a replay: its comparison MCAP, or with no value, "
+                          "replay the log now (averaged model)")
+    rep.add_argument("--out", required=True, metavar="DIR", help="report directory")
+    rep.set_defaults(func=_lazy("cmd_report"))
 
     sim = sub.add_parser(
         "simulate", help="one stroke of the plant, no bench: a quick what-if",

@@ -231,3 +231,94 @@ def cmd_log_info(args: argparse.Namespace) -> int:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit("use the hil command")
+
+
+
+def cmd_log_recover(args: argparse.Namespace) -> int:
+    from .recover import recover
+
+    try:
+        res = recover(args.log, args.out)
+    except FileNotFoundError:
+        raise InputError(f"{args.log}: no such file") from None
+    except FileExistsError:
+        raise InputError(f"{args.out} exists; choose another output file") from None
+    except Exception as exc:  # not MCAP, or unreadable from its first record
+        raise InputError(f"{args.log}: cannot recover ({exc})") from None
+    print(f"hil log recover: {res.warning}", file=sys.stderr)
+    print(res.out)
+    return EXIT_OK
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    if args.play:
+        return _play(args)
+    from sim_targets.ema import ParameterError
+
+    from .replay import ReplayError, replay
+
+    try:
+        res = replay(args.log, params=args.model, fidelity=args.fidelity, out_dir=args.out)
+    except FileNotFoundError:
+        raise InputError(f"{args.log}: no such file") from None
+    except (ReplayError, ParameterError) as exc:
+        raise InputError(str(exc)) from None
+    for w in res.warnings:
+        print(f"hil replay: warning: {w}", file=sys.stderr)
+    if args.json:
+        print(json_text(res.as_dict()))
+        return EXIT_OK
+    con = Console()
+    if not con.is_terminal:
+        con.width = max(con.width, 140)
+    t = Table(title=f"replay of {res.log} ({res.fidelity} model, {res.params}); "
+                    f"{res.wall_s:.1f} s")
+    for col in ("case", "stroke", "signal", "RMSE", "max error", "corr",
+                "largest error at", "worst phase"):
+        t.add_column(col, no_wrap=True)
+    for sr in res.strokes:
+        for name, c in sr.signals.items():
+            w = c["where"]
+            worst = max(c["rmse_by_phase"].items(), key=lambda kv: kv[1])
+            t.add_row(sr.stroke.case, sr.stroke.direction, name,
+                      f"{c['rmse']:.3g} {c['unit']}", f"{c['max_error']:+.3g}",
+                      _fmt(c["correlation"], ".4f"),
+                      f"{w['t_s']:.2f} s, {w['phase']}, {w['drive_mode']}",
+                      f"{worst[0]} ({worst[1]:.3g})")
+    con.print(t)
+    con.print(f"comparison log: {res.out}")
+    return EXIT_OK
+
+
+def _play(args: argparse.Namespace) -> int:
+    from .playback import Playback
+
+    try:
+        pb = Playback(args.log, speed=args.speed, port=args.port)
+    except FileNotFoundError:
+        raise InputError(f"{args.log}: no such file") from None
+    except ValueError as exc:
+        raise InputError(f"{args.log}: {exc}") from None
+    print(f"hil replay: playing {args.log} at {args.speed:g}x on ws://127.0.0.1:{pb.port} "
+          "(open it in Foxglove: Open connection -> Foxglove WebSocket); Ctrl-C stops",
+          file=sys.stderr)
+    pb.run_forever()
+    return EXIT_OK
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .report import build_report
+
+    replay_path = args.replay
+    try:
+        if replay_path == "auto":
+            from .replay import replay
+
+            replay_path = replay(args.log, out_dir=args.out).out
+        rep = build_report(args.log, args.out, replay_path=replay_path)
+    except FileNotFoundError as exc:
+        raise InputError(f"no such file: {exc.filename}") from None
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    print(rep.index_path)
+    return EXIT_OK

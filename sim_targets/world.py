@@ -154,8 +154,12 @@ class SimWorld:
             self.plant.u[L.U_BYPASS] = 1.0 if open_ else 0.0
 
     def load_cell(self) -> float:
+        """The load-cell force averaged over the last tick [N]: the I/O module's ADC is
+        taken to integrate over its 1 ms sample period (a sigma-delta converter with a
+        sinc filter does), which also keeps the ~1 kHz piston-on-load-cell mode from
+        aliasing into the 1 kHz samples."""
         with self._lock:
-            return float(self._last[L.R_FEXT])
+            return float(self._last[L.R_FAVG])
 
     def lvdt(self) -> float:
         with self._lock:

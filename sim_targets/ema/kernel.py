@@ -42,6 +42,7 @@ from .layout import (
     ACU_UP,
     DRIVE_CDM,
     DRIVE_GROUNDED,
+    LOAD_BENCH_EXTERNAL,
     LOAD_IDEAL,
     LOAD_SERVO,
     P_AC,
@@ -88,6 +89,7 @@ from .layout import (
     P_ZV,
     R_ACU,
     R_DRIVE,
+    R_FAVG,
     R_FEXT,
     R_IA,
     R_IB,
@@ -122,6 +124,8 @@ from .layout import (
     S_ESTOP,
     S_ESUP,
     S_FEXT,
+    S_FINT,
+    S_FINT_MARK,
     S_IA,
     S_IB,
     S_IDC,
@@ -561,6 +565,9 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                 f_ext = u[U_FEXT]
             jtot = (1.0 - a) * tab[i0, T_JTOT] + a * tab[i0 + 1, T_JTOT]
             djdth = -kx * ((1.0 - a) * tab[i0, T_DJDX] + a * tab[i0 + 1, T_DJDX])
+            if u[U_LOAD_MODE] == LOAD_BENCH_EXTERNAL:  # no leg on the bench
+                jtot = p[P_JBENCH]
+                djdth = 0.0
             eta = p[P_ETAINF] + (p[P_ETA0] - p[P_ETAINF]) * math.exp(
                 -abs(f_ext) * p[P_INV_SIGF])
             t_ideal = -kx * f_ext  # x_a = -kx * theta: a tensile force turns theta negative
@@ -664,6 +671,8 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                 else:
                     ia_n = 0.5 * (ia_n - ib_n)
                     ib_n = -ia_n
+            # Rod force over this piece (the midpoint's, as the integration used it).
+            x[S_FINT] += dt * (f2 if servo else f_ext)
             if servo:
                 h2 = servo_rhs(xv + hh * h1[0], vv + hh * h1[1], p1 + hh * h1[2],
                                p2 + hh * h1[3], ycy + hh * h1[4], vcy + hh * h1[5], f2,
@@ -749,6 +758,8 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
             # (the instantaneous bus current is chopped at the PWM frequency).
             x[S_IDC] = (x[S_QBR] - x[S_QBR_MARK]) / (rec_every * h)
             x[S_QBR_MARK] = x[S_QBR]
+            f_avg = (x[S_FINT] - x[S_FINT_MARK]) / (rec_every * h)
+            x[S_FINT_MARK] = x[S_FINT]
             if sup:
                 x[S_ISUP] = (x[S_QSUP] - x[S_QSUP_MARK]) / (rec_every * h)
                 x[S_QSUP_MARK] = x[S_QSUP]
@@ -775,6 +786,7 @@ def advance(x, p, tab, u, n_steps, rec, rec_every, rec_row, averaged):
                 r[R_P2] = p2
                 r[R_YCY_MM] = ycy * 1e3
                 r[R_VALVE] = u_valve
+                r[R_FAVG] = f_avg
                 rec_row += 1
     x[S_TH] = th
     x[S_W] = w

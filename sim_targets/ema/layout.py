@@ -62,7 +62,9 @@ S_ESUP = 41  # energy delivered by the supply [J]
 S_ISUP = 42  # supply output current averaged over the last record interval [A]
 S_REG = 43  # regulation state of the supply (REG_*) at the last step
 S_QBR = 44  # charge drawn by the bridge from the DC bus [C]
-N_STATE = 45
+S_FINT = 45  # integral of the rod force [N s] (for the interval-averaged load-cell force)
+S_FINT_MARK = 46  # S_FINT at the last record
+N_STATE = 47
 
 DRIVE_OFF = 0.0
 DRIVE_GROUNDED = 1.0
@@ -83,7 +85,7 @@ REG_UNREG = 4.0  # unregulated: the load pushes the output up faster than it can
 # --- inputs `u` (set by the caller between kernel calls) -------------------------------
 U_VDC = 0  # DC bus voltage at the ACU [V]
 U_NZ = 1  # load factor for the ideal load
-U_FEXT = 2  # external rod force [N] when U_LOAD_MODE == LOAD_EXTERNAL
+U_FEXT = 2  # external rod force [N] when U_LOAD_MODE is LOAD_EXTERNAL / _BENCH_EXTERNAL
 U_LOAD_MODE = 3
 U_CMD = 4  # CMD_HOLD / CMD_DOWN / CMD_UP / CMD_STOP
 U_WLIM = 5  # speed limit of the move request [rad/s], 0 = none
@@ -98,6 +100,8 @@ N_INPUT = 12
 LOAD_IDEAL = 0.0  # F_ext = Nz * F_1g(x_a)
 LOAD_EXTERNAL = 1.0  # F_ext = u[U_FEXT]
 LOAD_SERVO = 2.0  # F_ext = load-cell force of the hydraulic servo, integrated with the EMA
+LOAD_BENCH_EXTERNAL = 3.0  # F_ext = u[U_FEXT] on the bench (no leg: inertia P_JBENCH);
+# what a replay of a bench log drives the plant with: the load cell as measured
 
 SUPPLY_IDEAL = 0.0
 SUPPLY_MODEL = 1.0
@@ -194,10 +198,11 @@ R_P1 = 17
 R_P2 = 18
 R_YCY_MM = 19
 R_VALVE = 20
-N_REC = 21
+R_FAVG = 21  # rod force averaged over the record interval [N] (an integrating ADC)
+N_REC = 22
 REC_NAMES = (
     "t_s", "position_mm", "speed_rpm", "ia_a", "ib_a", "ic_a", "phase_current_arms",
     "v_dem_v", "drive_mode", "acu_mode", "rod_force_n", "dc_current_a", "vdc_v",
     "speed_demand_rpm", "supply_current_a", "supply_regulation", "spool_position",
-    "p_a_pa", "p_b_pa", "cylinder_position_mm", "valve_cmd",
+    "p_a_pa", "p_b_pa", "cylinder_position_mm", "valve_cmd", "rod_force_avg_n",
 )

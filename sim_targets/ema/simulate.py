@@ -90,7 +90,7 @@ class Plant:
         pos = self.position
         i0 = min(int(pos * p[L.P_TAB_INV_DX]), int(p[L.P_TAB_N]) - 2)
         jtot = float(self.tab[i0, L.T_JTOT])
-        if self.u[L.U_LOAD_MODE] == L.LOAD_SERVO:
+        if self.u[L.U_LOAD_MODE] in (L.LOAD_SERVO, L.LOAD_BENCH_EXTERNAL):
             jtot = float(p[L.P_JBENCH])  # on the bench the leg is not there
         ia, ib = x[L.S_IA], x[L.S_IB]
         e = {

@@ -1,0 +1,323 @@
+"""``hil replay``: re-simulate a recorded run open loop and compare it with the record.
+
+For each stroke of a run log (docs/log-format.md), the EMA plant is driven with what was
+recorded, as seed 000 (Fig. 7-10) and seed 001 section 3.3 did with "the same inputs":
+
+* the **supply voltage as measured** at the ACU (``/ema/state.vdc_v``);
+* the **load force as measured** by the load cell (``/load/force.actual_n``), applied to
+  the EMA rod with the bench's inertia (no landing-gear leg on the bench);
+* the **ACU command**: the move request at the recorded time of the stroke's start.
+
+The plant's outputs are then compared with the recorded ones, time-aligned tick by tick:
+rod position, motor speed, rms phase current and DC bus current. For each signal the
+comparison gives the RMSE, the largest error, the correlation, and *where* the error
+sits: the phase of the stroke (ramp, plateau, approach, creep), the time window and the
+drive mode at the largest error, and the RMSE per phase and per drive mode.
+
+Inputs are reconstructed, so a replay of a simulated run is not bit-exact: the load cell
+is read as its average over each tick (the rod's impulse is exact, its shape inside the
+tick is not), quantised to 0.5 N; the ACU reports the bus voltage at 100 Hz; and the CAN
+frames quantise the outputs (0.01 mm, 1 rpm, 0.01 A). The self-consistency figures in
+the tests and the issue note measure what that costs.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .runlog import REPLAY_TOPICS, RunLog, finite, iter_messages, read_log
+
+SIGNALS = {  # compared signal -> (recorded field, unit)
+    "position_mm": ("position_mm", "mm"),
+    "speed_rpm": ("speed_rpm", "rpm"),
+    "phase_current_arms": ("phase_current_arms", "A rms"),
+    "idc_a": ("idc_a", "A"),
+}
+PHASES = ("ramp", "plateau", "approach", "creep", "end")
+COPIED_TOPICS = ("/ema/state", "/load/force", "/supply", "/case", "/verdict", "/events")
+
+
+class ReplayError(ValueError):
+    """The file cannot be replayed (not a run log, no strokes, channels missing)."""
+
+
+@dataclass
+class RecordedStroke:
+    """One stroke's recorded ticks, from its move command to its judgement."""
+
+    case: str
+    direction: str
+    nz: float
+    t_cmd: float  # run time of the move command [s]
+    complete: bool  # a verdict follows (False: the log ends inside the stroke)
+    t: np.ndarray  # run time of each tick [s]
+    rec: dict[str, np.ndarray]  # field -> per-tick values (/ema/state and /load/force)
+    drive: np.ndarray  # recorded drive mode names per tick
+    x_start_mm: float  # rod position when the move was commanded
+
+
+@dataclass
+class StrokeReplay:
+    stroke: RecordedStroke
+    model: dict[str, np.ndarray]  # signal -> per-tick model values
+    signals: dict[str, dict] = field(default_factory=dict)  # signal -> comparison
+
+    def as_dict(self) -> dict:
+        s = self.stroke
+        return {"case": s.case, "stroke": s.direction, "nz": s.nz, "complete": s.complete,
+                "ticks": int(s.t.size), "signals": self.signals}
+
+
+@dataclass
+class ReplayResult:
+    log: Path
+    params: str
+    fidelity: str
+    strokes: list[StrokeReplay]
+    complete: bool  # the log had its summary (False: a crashed run, recovered part only)
+    warnings: list[str] = field(default_factory=list)
+    out: Path | None = None  # the comparison MCAP, if written
+    wall_s: float = 0.0
+
+    def as_dict(self) -> dict:
+        return {"log": str(self.log), "params": self.params, "fidelity": self.fidelity,
+                "complete": self.complete, "warnings": self.warnings,
+                "out": str(self.out) if self.out else None, "wall_s": self.wall_s,
+                "strokes": [s.as_dict() for s in self.strokes]}
+
+
+# --- reading the record --------------------------------------------------------------------
+
+def recorded_strokes(path: str | Path) -> tuple[list[RecordedStroke], object, list[str]]:
+    """The strokes of a run log, each with its ticks (one pass over the two 1 kHz
+    topics). Returns (strokes, LogInfo, warnings)."""
+    path = Path(path)
+    try:
+        info = read_log(path)
+    except Exception as exc:  # not MCAP at all, or unreadable from its first record
+        raise ReplayError(f"{path}: not a readable MCAP run log ({exc})") from None
+    topics = {c.topic for c in info.channels}
+    missing = {"/ema/state", "/load/force", "/case"} - topics
+    if missing:
+        raise ReplayError(f"{path}: not a bench run log: channel(s) {', '.join(sorted(missing))} "
+                          "missing (see docs/log-format.md)")
+    warnings = []
+    if not info.complete:
+        warnings.append(_crash_warning(info))
+    state, force = {}, {}
+    for topic, _, m in iter_messages(path, ("/ema/state", "/load/force")):
+        (state if topic == "/ema/state" else force)[round(m["t_s"] * 1e6)] = m
+    keys = sorted(set(state) & set(force))
+    if not keys:
+        raise ReplayError(f"{path}: no ticks recorded")
+    t_all = np.array(keys) * 1e-6
+    windows = _stroke_windows(info.cases, float(t_all[-1]))
+    if not windows:
+        raise ReplayError(f"{path}: no stroke in the log (no /case 'moving' message)")
+    strokes = []
+    for case, direction, nz, t0, t1, complete in windows:
+        sel = [k for k, t in zip(keys, t_all, strict=True) if t0 < t <= t1 + 1e-9]
+        if len(sel) < 2:
+            continue
+        rec = {f: np.array([state[k][f] for k in sel], dtype=float)
+               for f in ("position_mm", "speed_rpm", "phase_current_arms", "idc_a", "vdc_v",
+                         "speed_demand_rpm")}
+        rec["force_n"] = np.array([force[k]["actual_n"] for k in sel], dtype=float)
+        before = [k for k in keys if k * 1e-6 <= t0 + 1e-9]
+        f0 = force[before[-1]]["actual_n"] if before else rec["force_n"][0]
+        x0 = state[before[-1]]["position_mm"] if before else rec["position_mm"][0]
+        v0 = state[before[-1]]["vdc_v"] if before else rec["vdc_v"][0]
+        rec["force_start_n"] = np.array([f0])
+        rec["vdc_start_v"] = np.array([v0])
+        strokes.append(RecordedStroke(case, direction, nz, t0, complete,
+                                      np.array(sel) * 1e-6, rec,
+                                      np.array([state[k]["drive_mode"] for k in sel]),
+                                      float(x0)))
+        if not complete:
+            warnings.append(f"{case} {direction}: the log ends {t1 - t0:.2f} s into the "
+                            "stroke (no verdict); replayed up to there")
+    return strokes, info, warnings
+
+
+def _stroke_windows(cases: list[dict], t_last: float):
+    """(case, direction, nz, t_cmd, t_end, complete) from the /case phase messages."""
+    out = []
+    for i, c in enumerate(cases):
+        if c["phase"] != "moving":
+            continue
+        nxt = next((d for d in cases[i + 1:] if d["phase"] in ("judged", "moving", "setup")),
+                   None)
+        t_end = nxt["t_s"] if nxt is not None else t_last
+        out.append((c["case"], c["stroke"], c["nz"], c["t_s"], t_end,
+                    nxt is not None and nxt["phase"] == "judged"))
+    return out
+
+
+def _crash_warning(info) -> str:
+    flush = info.metadata.get("run", {}).get("flush_period_s", "0.5")
+    return (f"{info.path} has no summary (the run did not finish: a crash or a kill); "
+            f"recovered {info.duration_s:.2f} s of run; at most {flush} s of run time after "
+            "that is lost")
+
+
+# --- the model run ---------------------------------------------------------------------------
+
+def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
+                  ) -> dict[str, np.ndarray]:
+    """Drive the plant open loop with the stroke's recorded inputs; one model sample per
+    recorded tick."""
+    from sim_targets.ema import Plant
+    from sim_targets.ema import layout as L
+
+    ext = s.direction == "extend"
+    plant = Plant(prm, fidelity, start="retracted" if ext else "extended")
+    kx = float(plant.p[L.P_KX])
+    x0 = s.x_start_mm * 1e-3
+    plant.x[L.S_TH] = -x0 / kx
+    if not (abs(x0) < 1e-3 or abs(x0 - plant.stroke) < 1e-3):
+        plant.x[L.S_ACU] = L.ACU_HALTED  # a stroke that starts mid-travel (after a stop)
+    plant.rec_every = max(1, round(tick / plant.h))
+    # Same clock as the record: the ACU samples its PI on a 10 ms grid of run time, so
+    # the plant must see the command at the same phase of that grid.
+    plant.x[L.S_STEP] = round(s.t_cmd / plant.h)
+    plant.x[L.S_T] = plant.x[L.S_STEP] * plant.h
+    u = plant.u
+    u[L.U_LOAD_MODE] = L.LOAD_BENCH_EXTERNAL
+    u[L.U_SUPPLY_MODE] = L.SUPPLY_IDEAL
+    plant.x[L.S_LC_KEY] = np.nan
+    f = s.rec["force_n"]
+    v = s.rec["vdc_v"]
+    v_prev = np.concatenate([s.rec["vdc_start_v"], v[:-1]])
+    out = {k: np.empty(f.size) for k in SIGNALS}
+    drive = np.empty(f.size, dtype=object)
+    names = {L.DRIVE_OFF: "OFF", L.DRIVE_GROUNDED: "GROUNDED", L.DRIVE_CDM: "CDM"}
+    cmd = L.CMD_DOWN if ext else L.CMD_UP
+    for i in range(f.size):
+        # The tick ending at t[i]: the load cell's reading at t[i] is its average over
+        # that tick (an integrating ADC), so it is exactly the impulse the rod took; the
+        # bus voltage as the ACU last reported it.
+        u[L.U_FEXT] = f[i]
+        u[L.U_VDC] = v_prev[i]
+        # The move request reaches the ACU at the end of the first tick after the command
+        # (the peer takes CAN frames in after each tick): the first tick runs without it.
+        u[L.U_CMD] = cmd if i > 0 else L.CMD_HOLD
+        row = plant.advance(tick)[-1]
+        out["position_mm"][i] = row[L.R_X_MM]
+        out["speed_rpm"][i] = row[L.R_SPEED_RPM]
+        out["phase_current_arms"][i] = row[L.R_IRMS]
+        out["idc_a"][i] = row[L.R_IDC]
+        drive[i] = names.get(float(row[L.R_DRIVE]), "OFF")
+    out["drive_mode"] = drive
+    return out
+
+
+# --- comparison ------------------------------------------------------------------------------
+
+def stroke_phases(speed_demand_rpm: np.ndarray) -> np.ndarray:
+    """Phase of each tick from the recorded speed demand: ramp, plateau, approach, creep,
+    end (after the brake)."""
+    d = np.abs(speed_demand_rpm)
+    peak = d.max() if d.size else 0.0
+    phase = np.full(d.size, "ramp", dtype=object)
+    if peak <= 0:
+        return phase
+    i_peak = int(np.argmax(d >= 0.995 * peak))
+    creep = d.min() if d.size else 0.0
+    after = np.arange(d.size) > i_peak
+    phase[(d >= 0.995 * peak)] = "plateau"
+    falling = after & (d < 0.995 * peak)
+    phase[falling] = "approach"
+    phase[falling & (d <= creep * 1.001 + 1.0)] = "creep"
+    phase[d == 0.0] = "end"
+    return phase
+
+
+def compare(s: RecordedStroke, model: dict[str, np.ndarray]) -> dict[str, dict]:
+    phases = stroke_phases(s.rec["speed_demand_rpm"])
+    out = {}
+    for name, (field_, unit) in SIGNALS.items():
+        rec, mod = s.rec[field_], model[name]
+        err = mod - rec
+        i = int(np.argmax(np.abs(err)))
+        corr = (float(np.corrcoef(rec, mod)[0, 1])
+                if rec.std() > 0 and mod.std() > 0 else float("nan"))
+        out[name] = {
+            "unit": unit,
+            "rmse": float(np.sqrt(np.mean(err**2))),
+            "max_error": float(err[i]),
+            "correlation": corr,
+            "where": {"t_s": float(s.t[i] - s.t_cmd), "phase": str(phases[i]),
+                      "drive_mode": str(s.drive[i]),
+                      "window_s": [float(max(0.0, s.t[i] - s.t_cmd - 0.05)),
+                                   float(s.t[i] - s.t_cmd + 0.05)]},
+            "rmse_by_phase": {p: float(np.sqrt(np.mean(err[phases == p] ** 2)))
+                              for p in PHASES if np.any(phases == p)},
+            "rmse_by_drive_mode": {d: float(np.sqrt(np.mean(err[s.drive == d] ** 2)))
+                                   for d in ("CDM", "GROUNDED", "OFF")
+                                   if np.any(s.drive == d)},
+        }
+    return out
+
+
+# --- the whole replay ------------------------------------------------------------------------
+
+def replay(log_path: str | Path, *, params: str | None = None, fidelity: str = "averaged",
+           out_dir: str | Path | None = None) -> ReplayResult:
+    """Replay every stroke of ``log_path``; write the comparison MCAP to ``out_dir``."""
+    from sim_targets.ema import load
+
+    t_wall = time.perf_counter()
+    strokes, info, warnings = recorded_strokes(log_path)
+    prm = load(params)
+    result = ReplayResult(Path(log_path), prm.source, fidelity, [], info.complete, warnings)
+    for s in strokes:
+        model = replay_stroke(prm, fidelity, s)
+        result.strokes.append(StrokeReplay(s, model, compare(s, model)))
+    if out_dir is not None:
+        result.out = write_comparison(result, info, Path(out_dir))
+    result.wall_s = time.perf_counter() - t_wall
+    return result
+
+
+def write_comparison(result: ReplayResult, info, out_dir: Path) -> Path:
+    """The recorded channels (those a viewer overlays) next to ``/model/ema/state`` and
+    ``/model/error``, and a ``/replay/stroke`` summary per stroke."""
+    out = out_dir / f"{Path(result.log).stem}_replay.mcap"
+    if out.exists():
+        out.unlink()
+    start_ns = int(info.metadata.get("run", {}).get("start_epoch_ns", info.start_ns or 0))
+    meta = {"replay": {"log": str(result.log), "params": result.params,
+                       "fidelity": result.fidelity, "complete": str(result.complete)}}
+    for name in ("plan", "bench", "software"):
+        if name in info.metadata:
+            meta[f"recorded_{name}"] = info.metadata[name]
+    with RunLog(out, start_epoch_ns=start_ns, metadata=meta, topics=REPLAY_TOPICS) as log:
+        # Recorded channels in log-time order (RunLog's crash bound counts on it).
+        for topic, t_ns, msg in iter_messages(result.log, COPIED_TOPICS):
+            log.write(topic, (t_ns - start_ns) * 1e-9, msg)
+        for sr in result.strokes:
+            s, m = sr.stroke, sr.model
+            for i, t in enumerate(s.t):
+                log.write("/model/ema/state", t, _model_state(s, m, i, t))
+                log.write("/model/error", t, {"t_s": t, **{
+                    k: float(m[k][i] - s.rec[SIGNALS[k][0]][i]) for k in SIGNALS}})
+            log.write("/replay/stroke", float(s.t[-1]), {
+                "t_s": float(s.t[-1]), "case": s.case, "stroke": s.direction,
+                "signals": finite(sr.signals)})
+    return out
+
+
+def _model_state(s: RecordedStroke, m: dict, i: int, t: float) -> dict:
+    return {"t_s": float(t), "position_mm": float(m["position_mm"][i]),
+            "speed_rpm": float(m["speed_rpm"][i]), "phase_current_a": [0.0, 0.0, 0.0],
+            "phase_current_arms": float(m["phase_current_arms"][i]),
+            "drive_mode": str(m["drive_mode"][i]),
+            "acu_mode": "MOVE_DOWN" if s.direction == "extend"
+            else "MOVE_UP", "v_dem_v": 0.0, "speed_demand_rpm": float(
+                s.rec["speed_demand_rpm"][i]), "vdc_v": float(s.rec["vdc_v"][i]),
+            "idc_a": float(m["idc_a"][i])}
+

@@ -1,0 +1,199 @@
+"""Replay: the model driven open loop with a run's recorded inputs, compared with it.
+
+One nominal case (extension + retraction) is run on the simulated bench (averaged plant,
+~4 s) and replayed with the same model; then with deliberately wrong parameters; and a
+run killed with SIGKILL is recovered and replayed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil.cli import main
+from hil.config import load_bench
+from hil.plan import load_plan
+from hil.replay import recorded_strokes, replay
+from hil.run import execute
+from hil.runlog import read_log
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = ROOT / "sim_targets" / "ema" / "params.toml"
+PLAN = """[plan]
+name = "nominal"
+[defaults]
+current_limit_a = 30.0
+stroke_timeout_s = 20.0
+[defaults.criteria]
+completed = { equals = 1 }
+[[case]]
+name = "nominal"
+nz = 1.0
+vdc = 28.0
+"""
+
+
+@pytest.fixture(scope="module")
+def run_log(tmp_path_factory):
+    d = tmp_path_factory.mktemp("replay")
+    (d / "plan.toml").write_text(PLAN)
+    cfg = load_bench(None)
+    cfg = replace(cfg, simulation=replace(cfg.simulation, fidelity="averaged"))
+    outcome = execute(load_plan(d / "plan.toml"), cfg, out_dir=d)
+    assert outcome.passed
+    return outcome.log_path
+
+
+def _variant(tmp_path, key, factor):
+    text = PARAMS.read_text()
+    m = re.search(rf"^({key}\s*=\s*{{ value = )([0-9.eE+-]+)", text, re.M)
+    p = tmp_path / f"{key}.toml"
+    p.write_text(text[:m.start(2)] + repr(float(m.group(2)) * factor) + text[m.end(2):])
+    return p
+
+
+@pytest.fixture(scope="module")
+def same(run_log, tmp_path_factory):
+    return replay(run_log, fidelity="averaged", out_dir=tmp_path_factory.mktemp("cmp"))
+
+
+def test_replay_with_the_same_model_reproduces_the_retraction_to_can_resolution(same):
+    ret = next(s for s in same.strokes if s.stroke.direction == "retract")
+    sig = ret.signals
+    # The CAN frames carry 0.01 mm, 1 rpm and 0.01 A: that is the numerical precision.
+    assert sig["position_mm"]["rmse"] < 0.01
+    assert sig["speed_rpm"]["rmse"] < 1.0
+    assert sig["phase_current_arms"]["rmse"] < 0.02
+    assert sig["speed_rpm"]["correlation"] > 0.99999
+
+
+def test_the_extension_follows_the_record_until_the_pulsing_drifts(same):
+    """Why the extension is not reproduced to its end: with the aiding load the drive
+    pulses between Grounded Mode and CDM, and inside a tick the braking current and the
+    servo's force change together faster than a 1 kHz record of the force can say (even
+    as a tick average). The replay follows the record to CAN resolution through the ramp
+    and the first pulses; then a sub-rpm difference flips one Grounded/CDM decision of
+    the 100 Hz PI and the limit cycle's phase drifts (see the issue note)."""
+    ext = next(s for s in same.strokes if s.stroke.direction == "extend")
+    s = ext.stroke
+    err = np.abs(ext.model["speed_rpm"] - s.rec["speed_rpm"])
+    first_1_5_s = s.t - s.t_cmd <= 1.5
+    assert np.any(s.drive[first_1_5_s] == "GROUNDED")  # pulses already in that window
+    assert err[first_1_5_s].max() < 2.0
+    assert ext.signals["speed_rpm"]["where"]["phase"] in ("plateau", "approach")
+    assert ext.signals["position_mm"]["rmse"] < 0.1  # the stroke itself still agrees
+
+
+@pytest.mark.parametrize("key, factor", [("coulomb_torque", 1.3), ("ke", 0.9)])
+def test_a_wrong_parameter_shows_a_clear_localised_error(run_log, same, tmp_path, key, factor):
+    wrong = replay(run_log, params=str(_variant(tmp_path, key, factor)))
+    ok_r = next(s for s in same.strokes if s.stroke.direction == "retract").signals
+    bad_r = next(s for s in wrong.strokes if s.stroke.direction == "retract").signals
+    # The current is what a torque error shows first: many times the replay's own error.
+    assert bad_r["phase_current_arms"]["rmse"] > 10 * ok_r["phase_current_arms"]["rmse"]
+    assert bad_r["phase_current_arms"]["rmse"] > 0.1
+    # The speed error sits in the transients (ramp, approach), where the PI is catching up.
+    by_phase = bad_r["speed_rpm"]["rmse_by_phase"]
+    assert max(by_phase["ramp"], by_phase["approach"]) > 3 * by_phase["plateau"]
+
+
+def test_the_comparison_log_carries_model_beside_record(same):
+    info = read_log(same.out)
+    counts = {c.topic: c.message_count for c in info.channels}
+    ticks = sum(s.stroke.t.size for s in same.strokes)
+    assert counts["/model/ema/state"] == counts["/model/error"] == ticks
+    assert counts["/replay/stroke"] == 2 and counts["/ema/state"] > ticks
+    assert info.metadata["replay"]["fidelity"] == "averaged"
+
+
+def test_replay_cli_json(run_log, tmp_path, capsys):
+    assert main(["replay", str(run_log), "--out", str(tmp_path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [s["stroke"] for s in out["strokes"]] == ["extend", "retract"]
+    assert set(out["strokes"][0]["signals"]) == {"position_mm", "speed_rpm",
+                                                 "phase_current_arms", "idc_a"}
+
+
+@pytest.mark.parametrize("content", [b"not an mcap file at all\n", b""])
+def test_a_file_that_is_not_mcap_gets_a_clear_error(tmp_path, capsys, content):
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(content)
+    for argv in (["replay", str(bad)], ["log", "info", str(bad)],
+                 ["log", "recover", str(bad), "-o", str(tmp_path / "r.mcap")]):
+        assert main(argv) == 3, argv
+        err = capsys.readouterr().err
+        assert str(bad) in err and "Traceback" not in err
+
+
+def test_a_log_without_the_needed_channels_gets_a_clear_error(tmp_path, capsys):
+    from hil.runlog import RunLog
+
+    p = tmp_path / "events_only.mcap"
+    with RunLog(p, start_epoch_ns=0, metadata={}) as log:
+        log.event(0.0, 2, "hello")
+    assert main(["replay", str(p)]) == 3
+    assert "no ticks recorded" in capsys.readouterr().err
+
+
+KILL_PLAN = """
+import sys
+NAME = "killme"
+def run(bench):
+    bench.supply(28.0, 30.0, settle_s=0.1)
+    for k in range(20):
+        bench.stroke("extend" if k % 2 == 0 else "retract", 1.0, timeout_s=20.0, case=f"s{k}")
+        print(f"T {bench.t:.3f}", flush=True)
+"""
+
+
+def test_a_run_killed_by_sigkill_is_recovered_and_replayed(tmp_path, capsys):
+    plan = tmp_path / "killme.py"
+    plan.write_text(KILL_PLAN)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(plan), "--fidelity",
+                             "averaged", "--json", "--out", str(tmp_path / "logs")],
+                            cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    reached = 0.0
+    deadline = time.monotonic() + 120
+    for line in proc.stdout:  # the script prints its run time after every stroke
+        if line.startswith("T "):
+            reached = float(line.split()[1])
+            if reached > 15.0 or time.monotonic() > deadline:
+                break
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    damaged = next((tmp_path / "logs").glob("*.mcap"))
+    assert not read_log(damaged).complete
+
+    fixed = tmp_path / "fixed.mcap"
+    assert main(["log", "recover", str(damaged), "-o", str(fixed)]) == 0
+    err = capsys.readouterr().err
+    assert "no summary" in err and "lost" in err
+    info = read_log(fixed)
+    assert info.complete
+    # The run had reached `reached` s when its script printed; nothing older than the
+    # flush period (0.5 s of run time) before that may be missing.
+    assert info.end_ns is not None
+    last_t = max(c["t_s"] for c in info.cases)
+    assert info.duration_s >= reached - 0.5 - 0.05
+    assert last_t >= reached - 2.0  # /case messages come with each stroke's phases
+
+    for log in (damaged, fixed):
+        strokes, _, warnings = recorded_strokes(log)
+        assert len(strokes) >= 2
+        assert (not warnings) == (log == fixed) or log == fixed
+    res = replay(damaged)
+    assert res.warnings and "no summary" in res.warnings[0]
+    done = [s for s in res.strokes if s.stroke.complete]
+    assert done and all(s.signals["position_mm"]["rmse"] < 0.1 for s in done)
