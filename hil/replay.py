@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .runlog import REPLAY_TOPICS, RunLog, finite, iter_messages, read_log
+from .runlog import REPLAY_TOPICS, RunLog, encode_message, finite, iter_messages, iter_raw, read_log
 
 SIGNALS = {  # compared signal -> (recorded field, unit)
     "position_mm": ("position_mm", "mm"),
@@ -109,7 +109,7 @@ def recorded_strokes(path: str | Path) -> tuple[list[RecordedStroke], object, li
     if not info.complete:
         warnings.append(_crash_warning(info))
     state, force = {}, {}
-    for topic, _, m in iter_messages(path, ("/ema/state", "/load/force")):
+    for topic, _, m in iter_messages(path, ("/ema/state", "/load/force"), ordered=False):
         (state if topic == "/ema/state" else force)[round(m["t_s"] * 1e6)] = m
     keys = sorted(set(state) & set(force))
     if not keys:
@@ -296,9 +296,10 @@ def write_comparison(result: ReplayResult, info, out_dir: Path) -> Path:
         if name in info.metadata:
             meta[f"recorded_{name}"] = info.metadata[name]
     with RunLog(out, start_epoch_ns=start_ns, metadata=meta, topics=REPLAY_TOPICS) as log:
-        # Recorded channels in log-time order (RunLog's crash bound counts on it).
-        for topic, t_ns, msg in iter_messages(result.log, COPIED_TOPICS):
-            log.write(topic, (t_ns - start_ns) * 1e-9, msg)
+        # The recorded channels as stored (file order is the run's own tick order).
+        for topic, t_ns, data in iter_raw(result.log, COPIED_TOPICS, ordered=False):
+            log.write_raw(topic, t_ns, data if isinstance(data, bytes)
+                          else encode_message(data))
         for sr in result.strokes:
             s, m = sr.stroke, sr.model
             for i, t in enumerate(s.t):

@@ -393,6 +393,10 @@ class RunLog:
                                     "message": str(message), "name": name, "file": "",
                                     "line": 0})
 
+    def write_raw(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Store an already encoded message (a copy from another run log) as it is."""
+        self._writer.add_message(self._channels[topic], log_time_ns, data, log_time_ns)
+
     def metadata(self, name: str, data: Mapping[str, str]) -> None:
         """One more metadata record, e.g. results known only at the end ("timing")."""
         if self._closed:
@@ -530,10 +534,20 @@ def read_log(path: str | os.PathLike[str]) -> LogInfo:
         return _info_from_scan(path, f)
 
 
-def iter_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = None
-                  ) -> Iterator[tuple[str, int, dict[str, Any]]]:
+def iter_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
+                  *, ordered: bool = True) -> Iterator[tuple[str, int, dict[str, Any]]]:
     """(topic, log_time [ns], decoded message) of every message, in log-time order (ties
-    in file order), optionally only on ``topics``. Works on crashed runs as well."""
+    in file order), optionally only on ``topics``. Works on crashed runs as well.
+    ``ordered=False`` gives file order instead, which a RunLog writes in log-time order
+    per tick anyway, and is ~3x faster (mcap's ordering heap dominates a full read)."""
+    for topic, t, data in iter_raw(path, topics, ordered=ordered):
+        yield topic, t, json.loads(data) if isinstance(data, bytes) else data
+
+
+def iter_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
+             *, ordered: bool = True) -> Iterator[tuple[str, int, bytes | dict[str, Any]]]:
+    """Like :func:`iter_messages`, without decoding: the stored JSON bytes (a crashed
+    file, read by scanning, gives decoded dicts)."""
     wanted = None if topics is None else set(topics)
     with open(path, "rb") as f:
         if _is_finished(f):
@@ -541,8 +555,8 @@ def iter_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = N
             summary = reader.get_summary()
             if summary is not None and summary.chunk_indexes:
                 for _, channel, msg in reader.iter_messages(topics=wanted,
-                                                            log_time_order=True):
-                    yield channel.topic, msg.log_time, json.loads(msg.data)
+                                                            log_time_order=ordered):
+                    yield channel.topic, msg.log_time, msg.data
                 return
         yield from _iter_scanned(f, wanted)
 

@@ -1,0 +1,607 @@
+"""``hil report``: a run log as the paper's result figures (seed 000, Fig. 7-10) and an index.
+
+One PNG per stroke, four stacked panels on one time axis (time from the move command
+[s]): load tracking (force demand vs load cell [kN]), rod position [mm], motor speed and
+its demand [rpm], phase current (the ACU's rms meter [A rms] over the instantaneous phase
+currents [A]). Grounded Mode is shaded on the speed and current panels: the paper's point
+is the Grounded Mode / CDM pulsing while extending under a tensile load. With a replay
+(the comparison log ``hil replay`` writes) the model's position, speed and rms current are
+drawn over the test's, "test" vs "model" as in the paper, and the comparison metrics join
+the summary.
+
+``index.md`` and ``index.html`` in the output directory link every figure (relative
+paths) and hold the summary tables and the log's metadata.
+
+The log is read once per topic (``iter_messages``) into numpy columns, then sliced per
+stroke: a six-case log (~125k ticks per topic) costs a few seconds to read, not one
+read per stroke. Matplotlib is used through ``Figure`` and the Agg canvas only (no
+pyplot, no display, no global backend switch).
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+import os
+import re
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from . import __version__
+from .criteria import MEASUREMENTS, Judgement
+from .runlog import LogInfo, iter_messages, read_log
+
+PANELS = 4  # load tracking, rod position, motor speed, phase current
+DPI = 150
+FIGSIZE_IN = (11.0, 11.0)
+BAND_BINS = 1500  # time bins of the phase-current band (more than the panel's pixels)
+FIGURES_DIR = "figures"  # under the output directory
+
+STATE, FORCE = "/ema/state", "/load/force"
+MODEL_STATE, REPLAY_STROKE = "/model/ema/state", "/replay/stroke"
+
+TEST_COLOR, MODEL_COLOR, DEMAND_COLOR = "C0", "C3", "0.15"
+GROUNDED_COLOR, MODEL_GROUNDED_COLOR = "#f2b134", "#7b3294"
+
+# Unit of a comparison signal (a /model/error field), from its name's suffix.
+_UNITS = {"_mm": "mm", "_rpm": "rpm", "_arms": "A rms", "_a": "A", "_v": "V", "_n": "N"}
+
+
+@dataclass
+class Report:
+    """What ``build_report`` wrote. ``strokes``: one dict per stroke, in run order."""
+
+    index_path: Path  # index.html
+    markdown_path: Path  # index.md, same content
+    figures: list[Path]
+    strokes: list[dict[str, Any]]
+    panels_per_figure: int
+    complete: bool  # False: the log was cut short (no summary), plotted as far as it goes
+
+
+# --- the log as columns -------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Traces:
+    """One topic as numpy columns on its run time ``t`` [s] (ascending)."""
+
+    t: np.ndarray
+    columns: dict[str, np.ndarray]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name]
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def window(self, t0: float, t1: float | None) -> Traces:
+        """The samples with ``t0 <= t <= t1`` (``t1`` None: to the end)."""
+        i0 = int(np.searchsorted(self.t, t0, side="left"))
+        i1 = len(self.t) if t1 is None else int(np.searchsorted(self.t, t1, side="right"))
+        return Traces(self.t[i0:i1], {k: v[i0:i1] for k, v in self.columns.items()})
+
+
+_STATE_COLUMNS = ("position_mm", "speed_rpm", "speed_demand_rpm", "phase_current_arms",
+                  "i_a", "i_b", "i_c", "grounded")
+_FORCE_COLUMNS = ("demand_n", "actual_n")
+
+
+def _state_row(msg: dict[str, Any]) -> tuple:
+    """t_s [s], position [mm], speed and demand [rpm], rms current [A rms], phase currents
+    [A], Grounded Mode (1/0) of an EmaState message; a missing or null number is None."""
+    i = msg.get("phase_current_a")
+    if not (isinstance(i, list) and len(i) == 3):
+        i = (None, None, None)
+    return (msg.get("t_s"), msg.get("position_mm"), msg.get("speed_rpm"),
+            msg.get("speed_demand_rpm"), msg.get("phase_current_arms"), i[0], i[1], i[2],
+            msg.get("drive_mode") == "GROUNDED")
+
+
+def _force_row(msg: dict[str, Any]) -> tuple:
+    """t_s [s], force demand and load-cell force [N] of a LoadForce message."""
+    return msg.get("t_s"), msg.get("demand_n"), msg.get("actual_n")
+
+
+_ROWS: dict[str, tuple[Callable[[dict[str, Any]], tuple], tuple[str, ...]]] = {
+    STATE: (_state_row, _STATE_COLUMNS),
+    FORCE: (_force_row, _FORCE_COLUMNS),
+    MODEL_STATE: (_state_row, _STATE_COLUMNS),
+}
+
+
+def _to_traces(rows: list[tuple], names: Sequence[str]) -> Traces:
+    """Rows (t_s first) as columns; null becomes NaN, rows without a time are dropped."""
+    a = np.array(rows, dtype=float).reshape(len(rows), len(names) + 1)
+    a = a[np.isfinite(a[:, 0])]
+    if len(a) > 1 and np.any(np.diff(a[:, 0]) < 0):
+        a = a[np.argsort(a[:, 0], kind="stable")]
+    return Traces(a[:, 0], {n: a[:, k + 1] for k, n in enumerate(names)})
+
+
+def read_topics(path: str | os.PathLike[str], traced: Iterable[str],
+                raw: Iterable[str] = ()) -> tuple[dict[str, Traces], dict[str, list[dict]]]:
+    """One pass over the log: ``traced`` topics (keys of ``_ROWS``) as columns, ``raw``
+    topics as their decoded messages, in log-time order."""
+    traced, raw = tuple(traced), tuple(raw)
+    rows: dict[str, list[tuple]] = {t: [] for t in traced}
+    messages: dict[str, list[dict]] = {t: [] for t in raw}
+    for topic, _, msg in iter_messages(path, topics=(*traced, *raw)):
+        if topic in rows:
+            rows[topic].append(_ROWS[topic][0](msg))
+        else:
+            messages[topic].append(msg)
+    return {t: _to_traces(r, _ROWS[t][1]) for t, r in rows.items()}, messages
+
+
+# --- strokes ------------------------------------------------------------------------------
+
+@dataclass
+class Stroke:
+    """One stroke: from its ``/case`` "moving" message to the next ``/case`` message."""
+
+    number: int  # 1-based, in run order
+    case: str
+    direction: str  # extend / retract
+    nz: float  # [g]
+    vdc_v: float  # [V], as programmed for the case
+    t_move_s: float  # run time of the move command [s]
+    t_end_s: float | None  # run time of the next /case message [s]; None: the log ends
+    verdict: dict[str, Any] | None = None  # its /verdict message (None: never judged)
+    comparison: dict[str, dict[str, Any]] | None = None  # /replay/stroke signals
+
+    @property
+    def verdict_text(self) -> str:
+        if self.verdict is None:
+            return "no verdict"
+        return "PASS" if self.verdict.get("passed") else "FAIL"
+
+    def value(self, name: str) -> float | None:
+        """A measurement of the stroke in its MEASUREMENTS unit (None: not measured)."""
+        if self.verdict is None:
+            return None
+        v = (self.verdict.get("values") or {}).get(name)
+        if v is None:
+            v = (self.verdict.get("measurements", {}).get(name) or {}).get("value")
+        return None if v is None or not math.isfinite(v) else float(v)
+
+    def failed_criteria(self) -> list[str]:
+        """Each failed limit as one line, e.g. ``stroke_time_s = 12.1 s (<= 10 s)``."""
+        if self.verdict is None:
+            return []
+        out = []
+        for name, m in self.verdict.get("measurements", {}).items():
+            if m.get("passed"):
+                continue
+            value = math.nan if m.get("value") is None else float(m["value"])
+            j = Judgement(name, value, m.get("unit", ""), m.get("low"), m.get("high"), False)
+            out.append(j.text.removesuffix(": FAIL"))
+        return out
+
+    @property
+    def slug(self) -> str:
+        safe = re.sub(r"[^A-Za-z0-9._-]", "-", self.case) or "case"
+        return f"{self.number:02d}_{safe}_{self.direction}"
+
+
+def find_strokes(cases: Sequence[dict[str, Any]],
+                 verdicts: Sequence[dict[str, Any]]) -> list[Stroke]:
+    """The strokes of a run from its ``/case`` messages, each with its ``/verdict``: the
+    first unused one of the same case and direction written at or after the move."""
+    strokes = []
+    for k, c in enumerate(cases):
+        if c.get("phase") != "moving":
+            continue
+        t_end = cases[k + 1]["t_s"] if k + 1 < len(cases) else None
+        strokes.append(Stroke(len(strokes) + 1, str(c.get("case", "")),
+                              str(c.get("stroke", "")), float(c.get("nz") or math.nan),
+                              float(c.get("vdc_v") or math.nan), float(c["t_s"]), t_end))
+    unused = [v for v in verdicts if v.get("stroke") != "check"]
+    for s, nxt in zip(strokes, [*strokes[1:], None], strict=False):
+        for v in unused:
+            before_next = nxt is None or v["t_s"] < nxt.t_move_s
+            if (v.get("case"), v.get("stroke")) == (s.case, s.direction) \
+                    and v["t_s"] >= s.t_move_s and before_next:
+                s.verdict = v
+                unused.remove(v)
+                break
+    return strokes
+
+
+def attach_comparisons(strokes: Sequence[Stroke], replays: Sequence[dict[str, Any]]) -> None:
+    """Give each stroke its ``/replay/stroke`` signals: the k-th replayed stroke of a case
+    and direction goes with the k-th recorded one."""
+    pending: dict[tuple[str, str], list[dict]] = {}
+    for r in replays:
+        pending.setdefault((r.get("case"), r.get("stroke")), []).append(r)
+    for s in strokes:
+        queue = pending.get((s.case, s.direction))
+        if queue:
+            s.comparison = queue.pop(0).get("signals") or {}
+
+
+# --- one figure ---------------------------------------------------------------------------
+
+def grounded_spans(t: np.ndarray, grounded: np.ndarray) -> list[tuple[float, float]]:
+    """(start, width) [s] of every run of Grounded Mode samples; a run lasts until the
+    next sample's time."""
+    mask = np.nan_to_num(grounded) > 0.5
+    if not mask.any():
+        return []
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1e-3
+    t_next = np.append(t[1:], t[-1] + dt)
+    return [(float(t[a]), float(t_next[b - 1] - t[a])) for a, b in zip(starts, ends,
+                                                                        strict=True)]
+
+
+def _shade_grounded(ax, t: np.ndarray, grounded: np.ndarray, *, label: str, color: str,
+                    band: tuple[float, float]) -> None:
+    """Grounded Mode as a band over ``band`` (axes fraction, bottom and height)."""
+    spans = grounded_spans(t, grounded)
+    if spans:
+        ax.broken_barh(spans, band, transform=ax.get_xaxis_transform(), facecolor=color,
+                       alpha=0.35, edgecolor="none", label=label, zorder=0)
+
+
+def _title(s: Stroke) -> str:
+    movement = {"extend": "extension", "retract": "retraction"}.get(s.direction,
+                                                                   s.direction)
+    verdict = s.verdict_text
+    failed = [f.split(" ", 1)[0] for f in s.failed_criteria()]
+    if failed:
+        verdict += f" ({', '.join(failed)})"
+    if s.verdict is None:
+        verdict += " (the run stopped before the stroke was judged)"
+    return f"{s.case}: {movement} at {s.vdc_v:.4g} VDC and Nz = {s.nz:g}  |  {verdict}"
+
+
+def stroke_figure(s: Stroke, state: Traces, force: Traces, model: Traces | None,
+                  path: Path) -> list[list[str]]:
+    """Draw and save one stroke's figure; returns the legend labels of each panel."""
+    fig = Figure(figsize=FIGSIZE_IN, layout="constrained")
+    axes = fig.subplots(PANELS, 1, sharex=True)
+    t0 = s.t_move_s
+    t, tf = state.t - t0, force.t - t0
+    tm = None if model is None or not len(model) else model.t - t0
+    _load_panel(axes[0], tf, force)
+    _position_panel(axes[1], t, state, tm, model)
+    _speed_panel(axes[2], t, state, tm, model)
+    _current_panel(axes[3], t, state, tm, model)
+    t_last = max([0.0, *(a[-1] for a in (t, tf) if len(a))])
+    end = (s.t_end_s - t0) if s.t_end_s is not None else t_last
+    stroke_time = s.value("stroke_time_s")
+    for ax in axes:
+        ax.grid(True, alpha=0.4)
+        if not ax.get_legend_handles_labels()[1]:
+            ax.text(0.5, 0.5, "no samples in this stroke", transform=ax.transAxes,
+                    ha="center", va="center", color="0.4")
+        if stroke_time is not None:
+            ax.axvline(stroke_time, color="0.4", lw=0.9, ls=":",
+                       label=f"end of stroke ({stroke_time:.2f} s)"
+                       if ax is axes[1] else "_nolegend_")
+        if ax.get_legend_handles_labels()[1]:  # outside, right: never over the data
+            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
+                      borderaxespad=0.0)
+    axes[-1].set_xlim(0.0, max(end, 1e-3))
+    axes[-1].set_xlabel("Time from the move command [s]")
+    fig.suptitle(_title(s), fontsize=11)
+    series = [ax.get_legend_handles_labels()[1] for ax in axes]
+    fig.savefig(path, dpi=DPI, metadata={
+        "Title": _title(s), "Software": f"ema-hil {__version__} (hil.report)",
+        "Panels": str(len(fig.axes)), "Series": json.dumps(series)})
+    return series
+
+
+def _load_panel(ax, t: np.ndarray, force: Traces) -> None:
+    if len(t):
+        ax.plot(t, force["demand_n"] / 1e3, color="0.55", lw=2.6, alpha=0.8,
+                label="test (demand)")
+        ax.plot(t, force["actual_n"] / 1e3, color=TEST_COLOR, lw=0.9,
+                label="test (actual, load cell)")
+    ax.set_title("Load tracking (+ = tensile on the EMA rod)", loc="left", fontsize=9)
+    ax.set_ylabel("Force [kN]")
+
+
+def _position_panel(ax, t, state: Traces, tm, model: Traces | None) -> None:
+    if len(t):
+        ax.plot(t, state["position_mm"], color=TEST_COLOR, lw=1.2, label="test")
+    if tm is not None:
+        ax.plot(tm, model["position_mm"], color=MODEL_COLOR, lw=1.0, ls="--",
+                label="model")
+    ax.set_title("Rod position (0 = retracted)", loc="left", fontsize=9)
+    ax.set_ylabel("Position [mm]")
+
+
+def _speed_panel(ax, t, state: Traces, tm, model: Traces | None) -> None:
+    if len(t):
+        _shade_grounded(ax, t, state["grounded"], label="Grounded Mode (test)",
+                        color=GROUNDED_COLOR, band=(0.0, 1.0))
+        ax.plot(t, state["speed_demand_rpm"], color=DEMAND_COLOR, lw=1.0, ls="--",
+                label="demand (ACU)")
+        ax.plot(t, state["speed_rpm"], color=TEST_COLOR, lw=1.0, label="test")
+    if tm is not None:
+        _shade_grounded(ax, tm, model["grounded"], label="Grounded Mode (model)",
+                        color=MODEL_GROUNDED_COLOR, band=(0.0, 0.06))
+        ax.plot(tm, model["speed_rpm"], color=MODEL_COLOR, lw=1.0, label="model")
+    ax.set_title("Motor speed (negative = extending)", loc="left", fontsize=9)
+    ax.set_ylabel("Speed [rpm]")
+
+
+def phase_current_band(t: np.ndarray, state: Traces, bins: int = BAND_BINS
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The instantaneous phase currents as a band: time [s], lowest and highest of
+    i_a, i_b, i_c [A], per sample, or per bin of samples when there are more than
+    ``2 * bins`` (1 kHz samples of a ~330 Hz electrical waveform alias anyway; the band
+    shows their envelope, and draws in a fraction of the time of three dense lines)."""
+    phases = np.column_stack([state["i_a"], state["i_b"], state["i_c"]])
+    lo, hi = np.fmin.reduce(phases, axis=1), np.fmax.reduce(phases, axis=1)
+    if len(t) <= 2 * bins:
+        return t, lo, hi
+    starts = np.linspace(0, len(t), bins, endpoint=False).astype(int)
+    return t[starts], np.fmin.reduceat(lo, starts), np.fmax.reduceat(hi, starts)
+
+
+def _current_panel(ax, t, state: Traces, tm, model: Traces | None) -> None:
+    if len(t):
+        _shade_grounded(ax, t, state["grounded"], label="Grounded Mode (test)",
+                        color=GROUNDED_COLOR, band=(0.0, 1.0))
+        tb, lo, hi = phase_current_band(t, state)
+        ax.fill_between(tb, lo, hi, color="0.8", lw=0, zorder=1,
+                        label="test, instantaneous i_a, i_b, i_c [A] (min-max)")
+        ax.plot(t, state["phase_current_arms"], color=TEST_COLOR, lw=1.8,
+                label="test (rms meter)")
+    if tm is not None:
+        _shade_grounded(ax, tm, model["grounded"], label="Grounded Mode (model)",
+                        color=MODEL_GROUNDED_COLOR, band=(0.0, 0.06))
+        ax.plot(tm, model["phase_current_arms"], color=MODEL_COLOR, lw=0.8, label="model")
+    ax.set_title("Phase current", loc="left", fontsize=9)
+    ax.set_ylabel("Phase current [A rms], instantaneous [A]")
+
+
+# --- tables -------------------------------------------------------------------------------
+
+Cell = str | tuple[str, str]  # text, or (text, relative link)
+
+
+@dataclass
+class Table:
+    title: str
+    headers: list[str]
+    rows: list[list[Cell]] = field(default_factory=list)
+
+
+def _num(v: float | None, digits: int = 2) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def _unit(name: str) -> str:
+    for suffix, unit in _UNITS.items():
+        if name.endswith(suffix):
+            return unit
+    return MEASUREMENTS[name].unit if name in MEASUREMENTS else ""
+
+
+def _where_text(where: Any) -> str:
+    """The location of the largest error: phase, run time [s], drive mode."""
+    if not isinstance(where, dict):
+        return "-" if where is None else str(where)
+    parts = [str(where["phase"])] if where.get("phase") is not None else []
+    if isinstance(where.get("t_s"), int | float):
+        parts.append(f"t = {where['t_s']:.3f} s")
+    if where.get("drive_mode") is not None:
+        parts.append(str(where["drive_mode"]))
+    parts += [f"{k} = {v}" for k, v in where.items() if k not in ("phase", "t_s",
+                                                                   "drive_mode")]
+    return ", ".join(parts) or "-"
+
+
+def verdict_table(strokes: Sequence[Stroke], figures: Sequence[str]) -> Table:
+    table = Table("Verdicts", ["#", "case", "direction", "Nz [g]", "Vdc [V]",
+                               "stroke time [s]", "peak phase current [A rms]",
+                               "force tracking [% rms]", "force tracking max [N]",
+                               "verdict", "failed criteria", "figure"])
+    for s, fig in zip(strokes, figures, strict=True):
+        table.rows.append([
+            str(s.number), s.case, s.direction, f"{s.nz:g}", f"{s.vdc_v:.4g}",
+            _num(s.value("stroke_time_s")), _num(s.value("peak_phase_current_arms")),
+            _num(s.value("force_tracking_rms_pct")), _num(s.value("force_tracking_max_n"), 0),
+            s.verdict_text, "; ".join(s.failed_criteria()) or "-", (Path(fig).name, fig)])
+    return table
+
+
+def comparison_table(strokes: Sequence[Stroke]) -> Table:
+    table = Table("Model vs test (replay)", ["#", "case", "direction", "signal", "unit",
+                                             "RMSE", "max error", "correlation",
+                                             "largest error at"])
+    for s in strokes:
+        for name, m in (s.comparison or {}).items():
+            m = m if isinstance(m, dict) else {}
+            table.rows.append([str(s.number), s.case, s.direction, name, _unit(name),
+                               _num(m.get("rmse"), 3), _num(m.get("max_error"), 3),
+                               _num(m.get("correlation"), 4), _where_text(m.get("where"))])
+    return table
+
+
+def checks_table(verdicts: Sequence[dict[str, Any]]) -> Table:
+    """A scripted plan's own checks (``/verdict`` with stroke ``check``)."""
+    table = Table("Script checks", ["case", "check", "value", "limits", "verdict"])
+    for v in verdicts:
+        if v.get("stroke") != "check":
+            continue
+        for name, m in v.get("measurements", {}).items():
+            value = math.nan if m.get("value") is None else float(m["value"])
+            j = Judgement(name, value, m.get("unit", ""), m.get("low"), m.get("high"),
+                          bool(m.get("passed")))
+            limits = j.text.rsplit("(", 1)[-1].split(")")[0]
+            table.rows.append([str(v.get("case", "")), name,
+                               _num(value, 4) + (f" {j.unit}" if j.unit else ""), limits,
+                               "PASS" if j.passed else "FAIL"])
+    return table
+
+
+# --- the index pages ----------------------------------------------------------------------
+
+def _facts(info: LogInfo, replay_path: Path | None) -> list[tuple[str, str]]:
+    """(label, text) of the log's metadata shown on the index."""
+    md = info.metadata
+    plan = md.get("plan", {})
+    facts = [
+        ("log", info.path.name),
+        ("status", "complete" if info.complete else
+         "INCOMPLETE: the log was cut short (no summary; the run did not finish); "
+         "everything it holds is plotted"),
+        ("plan", plan.get("name", "-") + (f" ({plan['source']})" if plan.get("source")
+                                          else "")),
+        ("description", plan.get("description", "") or "-"),
+        ("software", f"{md.get('software', {}).get('name', 'ema-hil')} "
+                     f"{md.get('software', {}).get('version', '?')}"),
+        ("pacing", md.get("pacing", {}).get("pacing", "-")),
+        ("start (UTC)", md.get("run", {}).get("start_utc", "-")),
+        ("duration", f"{info.duration_s:.3f} s of run time"),
+        ("simulated bench", md.get("bench", {}).get("simulated", "-")),
+        ("log format version", info.format_version or "-"),
+    ]
+    if replay_path is not None:
+        facts.append(("replay", replay_path.name))
+    return facts
+
+
+def _counts(strokes: Sequence[Stroke]) -> str:
+    n = {k: sum(s.verdict_text == k for s in strokes) for k in ("PASS", "FAIL", "no verdict")}
+    plural = "" if len(strokes) == 1 else "s"
+    return (f"{len(strokes)} stroke{plural}: {n['PASS']} PASS, {n['FAIL']} FAIL, "
+            f"{n['no verdict']} without a verdict")
+
+
+def _md_cell(c: Cell) -> str:
+    text, link = (c, None) if isinstance(c, str) else c
+    text = text.replace("|", "\\|")
+    return f"[{text}]({link})" if link else text
+
+
+def render_markdown(title: str, facts, counts: str, tables: Sequence[Table],
+                    figures: Sequence[tuple[str, str]]) -> str:
+    out = [f"# {title}", ""]
+    out += [f"- **{k}**: {v}" for k, v in facts] + ["", f"**{counts}**", ""]
+    for t in tables:
+        if not t.rows:
+            continue
+        out += [f"## {t.title}", "", "| " + " | ".join(t.headers) + " |",
+                "|" + "---|" * len(t.headers)]
+        out += ["| " + " | ".join(_md_cell(c) for c in row) + " |" for row in t.rows]
+        out.append("")
+    out += ["## Figures", ""]
+    for caption, link in figures:
+        out += [f"### {caption}", "", f"![{caption}]({link})", ""]
+    return "\n".join(out)
+
+
+def _html_cell(c: Cell) -> str:
+    text, link = (c, None) if isinstance(c, str) else c
+    text = html.escape(text)
+    return f'<a href="{html.escape(link)}">{text}</a>' if link else text
+
+
+_CSS = ("body{font-family:sans-serif;margin:2em;max-width:1400px}"
+        "table{border-collapse:collapse;margin-bottom:1.5em;font-size:90%}"
+        "th,td{border:1px solid #bbb;padding:3px 7px;text-align:left}"
+        "th{background:#eee}img{max-width:100%;border:1px solid #ddd}"
+        ".FAIL{color:#b00;font-weight:bold}.incomplete{color:#b00}")
+
+
+def render_html(title: str, facts, counts: str, tables: Sequence[Table],
+                figures: Sequence[tuple[str, str]]) -> str:
+    e = html.escape
+    out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+           f"<title>{e(title)}</title><style>{_CSS}</style></head><body>",
+           f"<h1>{e(title)}</h1>", "<ul>"]
+    for k, v in facts:
+        cls = ' class="incomplete"' if v.startswith("INCOMPLETE") else ""
+        out.append(f"<li{cls}><b>{e(k)}</b>: {e(v)}</li>")
+    out += ["</ul>", f"<p><b>{e(counts)}</b></p>"]
+    for t in tables:
+        if not t.rows:
+            continue
+        out += [f"<h2>{e(t.title)}</h2>", "<table>",
+                "<tr>" + "".join(f"<th>{e(h)}</th>" for h in t.headers) + "</tr>"]
+        for row in t.rows:
+            cells = "".join(
+                f'<td class="{e(c)}">{_html_cell(c)}</td>' if c in ("PASS", "FAIL")
+                else f"<td>{_html_cell(c)}</td>" for c in row)
+            out.append(f"<tr>{cells}</tr>")
+        out.append("</table>")
+    out.append("<h2>Figures</h2>")
+    for caption, link in figures:
+        out += [f"<h3>{e(caption)}</h3>",
+                f'<p><a href="{e(link)}"><img src="{e(link)}" alt="{e(caption)}"></a></p>']
+    out.append("</body></html>")
+    return "\n".join(out)
+
+
+# --- the whole report ---------------------------------------------------------------------
+
+def _stroke_dict(s: Stroke, figure: Path, series: list[list[str]]) -> dict[str, Any]:
+    return {"number": s.number, "case": s.case, "stroke": s.direction, "nz": s.nz,
+            "vdc_v": s.vdc_v, "t_move_s": s.t_move_s, "t_end_s": s.t_end_s,
+            "verdict": s.verdict_text, "passed": None if s.verdict is None
+            else bool(s.verdict.get("passed")), "failed": s.failed_criteria(),
+            "values": dict((s.verdict or {}).get("values") or {}), "figure": figure,
+            "series": series, "comparison": s.comparison}
+
+
+def build_report(log_path: str | os.PathLike[str], out_dir: str | os.PathLike[str],
+                 replay_path: str | os.PathLike[str] | None = None) -> Report:
+    """Figures (one PNG per stroke), ``index.md`` and ``index.html`` of the run log
+    ``log_path`` into ``out_dir`` (created if missing; earlier files of the same names are
+    replaced). ``replay_path``: a comparison log of ``hil replay``, whose model is drawn
+    over the test and whose metrics join the summary. A log without strokes, or a replay
+    log without the model's topics, is a ValueError naming the file."""
+    log_path, out = Path(log_path), Path(out_dir)
+    replay = None if replay_path is None else Path(replay_path)
+    info = read_log(log_path)
+    strokes = find_strokes(info.cases, info.verdicts)
+    if not strokes:
+        raise ValueError(f"{log_path}: no strokes to report (no /case message with phase "
+                         f"'moving'; {len(info.cases)} /case messages in the log)")
+    model = _read_replay(replay, strokes) if replay is not None else None  # fails first
+    traces, _ = read_topics(log_path, (STATE, FORCE))
+    (out / FIGURES_DIR).mkdir(parents=True, exist_ok=True)
+    figures, rows = [], []
+    for s in strokes:
+        path = out / FIGURES_DIR / f"{s.slug}.png"
+        window_model = None if model is None else model.window(s.t_move_s, s.t_end_s)
+        series = stroke_figure(s, traces[STATE].window(s.t_move_s, s.t_end_s),
+                               traces[FORCE].window(s.t_move_s, s.t_end_s), window_model,
+                               path)
+        figures.append(path)
+        rows.append(_stroke_dict(s, path, series))
+    links = [f"{FIGURES_DIR}/{p.name}" for p in figures]
+    tables = [verdict_table(strokes, links), checks_table(info.verdicts)]
+    if replay is not None:
+        tables.append(comparison_table(strokes))
+    title = f"Run report: {info.metadata.get('plan', {}).get('name', log_path.stem)}"
+    args = (title, _facts(info, replay), _counts(strokes), tables,
+            [(f"{s.number}. {_title(s)}", link) for s, link in zip(strokes, links,
+                                                                   strict=True)])
+    md_path, html_path = out / "index.md", out / "index.html"
+    md_path.write_text(render_markdown(*args) + "\n", encoding="utf-8")
+    html_path.write_text(render_html(*args) + "\n", encoding="utf-8")
+    return Report(html_path, md_path, figures, rows, PANELS, info.complete)
+
+
+def _read_replay(path: Path, strokes: Sequence[Stroke]) -> Traces:
+    """The model's EMA state of a replay's comparison log (its run time is the recorded
+    run's), attaching each stroke's comparison metrics on the way."""
+    traces, messages = read_topics(path, (MODEL_STATE,), (REPLAY_STROKE,))
+    if not len(traces[MODEL_STATE]) and not messages[REPLAY_STROKE]:
+        raise ValueError(f"{path}: not a replay comparison log (no {MODEL_STATE} or "
+                         f"{REPLAY_STROKE} messages)")
+    attach_comparisons(strokes, messages[REPLAY_STROKE])
+    return traces[MODEL_STATE]
