@@ -299,8 +299,13 @@ def _play(args: argparse.Namespace) -> int:
         raise InputError(f"{args.log}: no such file") from None
     except ValueError as exc:
         raise InputError(f"{args.log}: {exc}") from None
-    print(f"hil replay: playing {args.log} at {args.speed:g}x on ws://127.0.0.1:{pb.port} "
-          "(open it in Foxglove: Open connection -> Foxglove WebSocket); Ctrl-C stops",
+    try:
+        pb.start()
+    except OSError as exc:  # the port is taken
+        raise InputError(f"cannot serve on 127.0.0.1:{args.port}: {exc}") from None
+    print(f"hil replay: serving {args.log} at {args.speed:g}x on {pb.url}; open it in "
+          "Foxglove (Open connection -> Foxglove WebSocket); playback starts when it "
+          "subscribes; play, pause, seek and speed from the app; Ctrl-C stops",
           file=sys.stderr)
     pb.run_forever()
     return EXIT_OK
@@ -320,5 +325,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         raise InputError(f"no such file: {exc.filename}") from None
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    except Exception as exc:  # not MCAP, or damaged beyond its first records
+        raise InputError(f"{args.log}: not a readable MCAP run log ({exc})") from None
     print(rep.index_path)
     return EXIT_OK

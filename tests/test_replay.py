@@ -128,7 +128,8 @@ def test_replay_cli_json(run_log, tmp_path, capsys):
 def test_a_file_that_is_not_mcap_gets_a_clear_error(tmp_path, capsys, content):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(content)
-    for argv in (["replay", str(bad)], ["log", "info", str(bad)],
+    for argv in (["replay", str(bad)], ["replay", str(bad), "--play", "--port", "0"],
+                 ["report", str(bad), "--out", str(tmp_path / "rep")], ["log", "info", str(bad)],
                  ["log", "recover", str(bad), "-o", str(tmp_path / "r.mcap")]):
         assert main(argv) == 3, argv
         err = capsys.readouterr().err

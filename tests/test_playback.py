@@ -1,0 +1,469 @@
+"""hil.playback: a run log re-published on a Foxglove WebSocket server, checked from a
+WebSocket client speaking the Foxglove protocol (no GUI).
+
+Protocol as the installed foxglove-sdk server speaks it: subprotocol ``foxglove.sdk.v1``;
+JSON ``serverInfo`` and ``advertise`` first; the client sends a JSON ``subscribe``; binary
+frames from the server start with an opcode: 0x01 message data (uint32 subscription id,
+uint64 log time [ns], payload), 0x02 time (uint64 [ns]), 0x05 playback state (uint8 status,
+uint64 current time [ns], float32 speed, uint8 did_seek, uint32 length + request id). The
+client's playback control request is binary 0x03 (uint8 command 0 play / 1 pause, float32
+speed, uint8 had_seek, uint64 seek time [ns], uint32 length + request id). All little-endian.
+"""
+
+from __future__ import annotations
+
+import _thread
+import asyncio
+import contextlib
+import json
+import math
+import socket
+import struct
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import parse_qs, urlparse
+
+import pytest
+import websockets
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from hil.playback import Playback
+from hil.runlog import RunLog, iter_messages, read_log
+
+START_NS = 1_700_000_000 * 10**9  # the run's start [ns since the Unix epoch]
+RUN_S = 2.0  # run time recorded [s]
+RATE_HZ = 500  # /ema/state and /load/force [Hz]
+PERIOD_NS = 10**9 // RATE_HZ
+
+SUBPROTOCOL = "foxglove.sdk.v1"
+OP_MESSAGE_DATA, OP_TIME, OP_PLAYBACK_STATE = 0x01, 0x02, 0x05
+OP_PLAYBACK_CONTROL = 0x03
+PLAY, PAUSE = 0, 1
+PLAYING, PAUSED, ENDED = 0, 1, 3  # playback-state status
+MESSAGE_DATA = struct.Struct("<BIQ")
+PLAYBACK_STATE = struct.Struct("<BBQfBI")
+PLAYBACK_CONTROL = struct.Struct("<BBfBQI")
+
+
+def _write_log(path: Path) -> Path:
+    """RUN_S of run time: two 500 Hz topics, an event every 0.1 s (2023 messages)."""
+    with RunLog(path, start_epoch_ns=START_NS,
+                metadata={"plan": {"name": "playback test"}}) as log:
+        for k in range(int(RUN_S * RATE_HZ) + 1):
+            t = k / RATE_HZ
+            x = 100.0 * t
+            log.write("/ema/state", t, {
+                "t_s": t, "position_mm": x, "speed_rpm": -5000.0, "phase_current_a": [1.0, -0.5,
+                                                                                     -0.5],
+                "phase_current_arms": 0.8, "drive_mode": "CDM", "acu_mode": "MOVE_DOWN",
+                "v_dem_v": 20.0, "speed_demand_rpm": -5000.0, "vdc_v": 28.0, "idc_a": 3.0})
+            log.write("/load/force", t, {
+                "t_s": t, "demand_n": 4000.0, "actual_n": 3990.0 + k % 7, "error_n": 10.0,
+                "valve_cmd": 0.1, "valve_ff": 0.09, "bypass_open": False,
+                "rod_position_mm": x})
+            if k % (RATE_HZ // 10) == 0:
+                log.event(t, "INFO", f"tick {k}")
+    return path
+
+
+@pytest.fixture(scope="module")
+def run_log(tmp_path_factory) -> Path:
+    return _write_log(tmp_path_factory.mktemp("playback") / "run.mcap")
+
+
+@dataclass(frozen=True)
+class Received:
+    wall_s: float  # monotonic time of arrival [s]
+    topic: str
+    log_time_ns: int
+    msg: dict
+
+
+@dataclass(frozen=True)
+class State:
+    status: int
+    time_ns: int
+    speed: float
+    did_seek: bool
+    request_id: str
+
+
+class FoxgloveClient:
+    """What the Foxglove app does on connect, minus the app: read serverInfo and advertise,
+    subscribe to everything, collect message data and playback states as they arrive."""
+
+    def __init__(self, ws, server_info: dict, channels: dict[int, dict]):
+        self.ws, self.server_info, self.channels = ws, server_info, channels
+        self.messages: list[Received] = []
+        self.states: list[State] = []
+        self.times: list[int] = []  # the server's clock [ns]
+        self.subscribed_s = math.inf
+        self._topic_by_sub: dict[int, str] = {}
+        self._reader = asyncio.create_task(self._read())
+
+    @classmethod
+    async def connect(cls, port: int, host: str = "127.0.0.1") -> FoxgloveClient:
+        ws = await websockets.connect(f"ws://{host}:{port}", subprotocols=[SUBPROTOCOL],
+                                      max_size=None)
+        server_info, channels = None, {}
+        while server_info is None or not channels:
+            frame = await asyncio.wait_for(ws.recv(), 5)
+            if isinstance(frame, str):
+                msg = json.loads(frame)
+                if msg["op"] == "serverInfo":
+                    server_info = msg
+                elif msg["op"] == "advertise":
+                    channels.update({c["id"]: c for c in msg["channels"]})
+        return cls(ws, server_info, channels)
+
+    async def subscribe_all(self) -> None:
+        subs = [{"id": i, "channelId": cid} for i, cid in enumerate(self.channels, start=1)]
+        self._topic_by_sub = {s["id"]: self.channels[s["channelId"]]["topic"] for s in subs}
+        self.subscribed_s = time.monotonic()  # no clock can start before this
+        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+
+    async def control(self, command: int, speed: float, seek_ns: int | None,
+                      request_id: str) -> State:
+        """Send a playback control request; return the server's answer to it."""
+        rid = request_id.encode()
+        await self.ws.send(PLAYBACK_CONTROL.pack(OP_PLAYBACK_CONTROL, command, speed,
+                                                 seek_ns is not None, seek_ns or 0, len(rid))
+                           + rid)
+        await until(lambda: any(s.request_id == request_id for s in self.states))
+        return next(s for s in self.states if s.request_id == request_id)
+
+    async def _read(self) -> None:
+        async for frame in self.ws:
+            now = time.monotonic()
+            if isinstance(frame, str):
+                continue  # status and the like
+            if frame[0] == OP_MESSAGE_DATA:
+                _, sub, log_ns = MESSAGE_DATA.unpack_from(frame)
+                self.messages.append(Received(now, self._topic_by_sub[sub], log_ns,
+                                              json.loads(frame[MESSAGE_DATA.size:])))
+            elif frame[0] == OP_TIME:
+                self.times.append(struct.unpack_from("<Q", frame, 1)[0])
+            elif frame[0] == OP_PLAYBACK_STATE:
+                _, status, t_ns, speed, did_seek, n = PLAYBACK_STATE.unpack_from(frame)
+                rid = frame[PLAYBACK_STATE.size:PLAYBACK_STATE.size + n].decode()
+                self.states.append(State(status, t_ns, speed, bool(did_seek), rid))
+
+    async def close(self) -> None:
+        # The reader keeps reading until the connection is closed: a client that stops
+        # reading under a stream would wait for the close out (websockets' queue pushes
+        # back). The SDK server drops the connection without a close frame of its own.
+        await self.ws.close()
+        with contextlib.suppress(websockets.ConnectionClosed):
+            await self._reader
+
+
+async def until(condition, timeout_s: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        await asyncio.sleep(0.005)
+
+
+async def quiet(client: FoxgloveClient, settle_s: float = 0.15, watch_s: float = 0.4) -> int:
+    """Let frames already on their way arrive, then check that no more come."""
+    await asyncio.sleep(settle_s)
+    n = len(client.messages)
+    await asyncio.sleep(watch_s)
+    assert len(client.messages) == n, "messages kept coming while paused"
+    return n
+
+
+def _file_channels(path: Path) -> dict[str, tuple[str, str, str]]:
+    """topic -> (message encoding, schema name, schema text), read with mcap alone."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return {c.topic: (c.message_encoding, summary.schemas[c.schema_id].name,
+                      summary.schemas[c.schema_id].data.decode())
+            for c in summary.channels.values()}
+
+
+def test_replays_every_message_in_order_at_the_recorded_pace(run_log):
+    speed = 4.0
+    expected = list(iter_messages(run_log))
+    counts = {c.topic: c.message_count for c in read_log(run_log).channels}
+    pb = Playback(run_log, speed=speed, port=0)
+    try:
+        pb.start()
+        assert pb.state.status == "waiting"  # the clock waits for a subscriber
+
+        async def main() -> FoxgloveClient:
+            client = await FoxgloveClient.connect(pb.port)
+            await client.subscribe_all()
+            await until(lambda: any(s.status == ENDED for s in client.states),
+                        timeout_s=RUN_S / speed * 4 + 2)
+            await asyncio.sleep(0.05)
+            await client.close()
+            return client
+
+        client = asyncio.run(main())
+    finally:
+        pb.stop()
+
+    info = client.server_info
+    assert {"playbackControl", "time"} <= set(info["capabilities"])
+    start, end = (info[k]["sec"] * 10**9 + info[k]["nsec"] for k in ("dataStartTime",
+                                                                      "dataEndTime"))
+    assert (start, end) == (START_NS, START_NS + round(RUN_S * 1e9))
+    # Every channel of the file, each with the file's encoding, schema name and schema.
+    recorded = _file_channels(run_log)
+    advertised = {c["topic"]: (c["encoding"], c["schemaName"], c["schema"])
+                  for c in client.channels.values()}
+    assert advertised == recorded
+    # Every message once, in log-time order, with its log time and content.
+    got = [(m.topic, m.log_time_ns, m.msg) for m in client.messages]
+    assert got == expected
+    assert len(got) == sum(counts.values()) == 2 * (int(RUN_S * RATE_HZ) + 1) + 21
+    times = [m.log_time_ns for m in client.messages]
+    assert times == sorted(times)
+    # The server's clock is the log's: the app shows the recorded timeline.
+    assert len(client.times) >= 5
+    assert client.times == sorted(client.times)
+    assert START_NS <= client.times[0] and client.times[-1] <= end
+    # Pace: run time / speed overall, and no message before its time (the clock starts at
+    # the subscription at the earliest: run time t is due t / speed after it).
+    first, last = client.messages[0], client.messages[-1]
+    span_s = (last.log_time_ns - first.log_time_ns) / 1e9
+    elapsed = last.wall_s - first.wall_s
+    assert 0.6 * span_s / speed < elapsed < 1.4 * span_s / speed, elapsed
+    early = max(client.subscribed_s + (m.log_time_ns - START_NS) / 1e9 / speed - m.wall_s
+                for m in client.messages)
+    assert early < 0.005, f"a message arrived {early:.3f} s before its time"
+    assert pb.state.status == "ended" and pb.state.t_s == pytest.approx(RUN_S)
+
+
+def test_app_pauses_seeks_and_changes_speed(run_log):
+    pb = Playback(run_log, speed=1.0, port=0)
+    target = START_NS + 600 * PERIOD_NS  # run time 1.2 s, on a sample
+    try:
+        pb.start()
+
+        async def main() -> None:
+            client = await FoxgloveClient.connect(pb.port)
+            await client.subscribe_all()
+            await until(lambda: len(client.messages) >= 100)
+
+            state = await client.control(PAUSE, 1.0, None, "pause-1")
+            assert state.status == PAUSED and not state.did_seek
+            assert START_NS < state.time_ns < target
+            n = await quiet(client)
+            assert pb.state.status == "paused"
+
+            state = await client.control(PLAY, 2.0, target, "seek-1")
+            assert (state.status, state.time_ns, state.speed, state.did_seek) == (
+                PLAYING, target, 2.0, True)
+            # An app connecting now is told where the shared timeline is.
+            late = await FoxgloveClient.connect(pb.port)
+            await late.subscribe_all()
+            await until(lambda: late.states)
+            assert (late.states[0].status, late.states[0].speed) == (PLAYING, 2.0)
+            assert target <= late.states[0].time_ns < START_NS + round(RUN_S * 1e9)
+            await late.close()
+
+            await until(lambda: any(s.status == ENDED for s in client.states), 5)
+            after = client.messages[n:]
+            # The stream goes on from the seek target, at the new speed.
+            assert after[0].log_time_ns == target
+            assert [m.log_time_ns for m in after] == sorted(m.log_time_ns for m in after)
+            span_s = (after[-1].log_time_ns - target) / 1e9
+            elapsed = after[-1].wall_s - after[0].wall_s
+            assert 0.6 * span_s / 2.0 < elapsed < 1.4 * span_s / 2.0, elapsed
+            assert pb.state.speed == 2.0
+            await client.close()
+
+        asyncio.run(main())
+    finally:
+        pb.stop()
+
+
+def test_python_api_pauses_seeks_and_changes_speed(run_log):
+    pb = Playback(run_log, speed=4.0, port=0)
+    try:
+        pb.start()
+
+        async def main() -> None:
+            client = await FoxgloveClient.connect(pb.port)
+            await client.subscribe_all()
+            await until(lambda: len(client.messages) >= 50)
+
+            pb.pause()
+            await until(lambda: any(s.status == PAUSED for s in client.states))
+            pb.seek(1.5)  # forward: skips ahead in the open stream
+            assert (pb.state.status, pb.state.t_s) == ("paused", pytest.approx(1.5))
+            n = await quiet(client)
+            assert client.states[-1].did_seek
+            assert client.states[-1].time_ns == START_NS + 750 * PERIOD_NS
+
+            pb.play()
+            await until(lambda: len(client.messages) > n + 20)
+            assert client.messages[n].log_time_ns == START_NS + 750 * PERIOD_NS
+            pb.pause()
+            n = await quiet(client)
+
+            pb.seek(0.25)  # backward: re-opens the log
+            pb.set_speed(8.0)
+            pb.play()
+            await until(lambda: len(client.messages) > n + 20)
+            assert client.messages[n].log_time_ns == START_NS + 125 * PERIOD_NS
+            assert pb.state.speed == 8.0 and client.states[-1].speed == 8.0
+            assert client.states[-1].status == PLAYING
+            await client.close()
+
+        asyncio.run(main())
+    finally:
+        pb.stop()
+
+
+def test_loop_starts_again_at_the_end(run_log):
+    pb = Playback(run_log, speed=20.0, port=0, loop=True, topics=["/ema/state"])
+    try:
+        pb.start()
+
+        async def main() -> FoxgloveClient:
+            client = await FoxgloveClient.connect(pb.port)
+            await client.subscribe_all()
+            per_pass = int(RUN_S * RATE_HZ) + 1
+            await until(lambda: len(client.messages) > per_pass + 10)
+            await client.close()
+            return client
+
+        client = asyncio.run(main())
+        assert not pb.wait(0.05)  # a looping playback never ends
+    finally:
+        pb.stop()
+    assert {c["topic"] for c in client.channels.values()} == {"/ema/state"}
+    times = [m.log_time_ns for m in client.messages]
+    wraps = [i for i in range(1, len(times)) if times[i] < times[i - 1]]
+    assert len(wraps) == 1
+    assert times[wraps[0] - 1] == START_NS + round(RUN_S * 1e9)
+    assert times[wraps[0]] == START_NS
+    # The app is told of the jump (did_seek clears its panels), and never of an end.
+    assert any(s.did_seek and s.time_ns == START_NS for s in client.states)
+    assert all(s.status != ENDED for s in client.states)
+
+
+def test_listens_on_loopback_only_by_default(run_log):
+    pb = Playback(run_log, port=0)
+    try:
+        pb.start()
+        assert pb.port != 0
+        assert pb.url == f"ws://127.0.0.1:{pb.port}"
+        ds_url = parse_qs(urlparse(pb.app_url()).query)["ds.url"]
+        assert ds_url == [f"ws://127.0.0.1:{pb.port}"]  # the address the SDK bound
+
+        async def main() -> None:
+            client = await FoxgloveClient.connect(pb.port)  # via 127.0.0.1
+            assert client.server_info["op"] == "serverInfo"
+            await client.close()
+
+        asyncio.run(main())
+        # Not reachable through another interface of this machine (if it has one).
+        other = _non_loopback_address()
+        if other is not None:
+            with pytest.raises(OSError), socket.create_connection((other, pb.port), 1):
+                pass
+    finally:
+        pb.stop()
+
+
+def _non_loopback_address() -> str | None:
+    """An address of this machine outside 127/8 (a UDP connect sends nothing)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.connect(("192.0.2.1", 9))  # TEST-NET-1: only picks the outgoing interface
+        except OSError:
+            return None
+        addr = s.getsockname()[0]
+    return None if addr.startswith("127.") or addr == "0.0.0.0" else addr
+
+
+def test_refuses_what_is_not_a_run_log(tmp_path, run_log):
+    text = tmp_path / "notes.mcap"
+    text.write_text("not an MCAP file\n")
+    with pytest.raises(ValueError, match="not a readable MCAP"):
+        Playback(text)
+
+    foreign = tmp_path / "camera.mcap"
+    with open(foreign, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("cam.Frame", "jsonschema", b'{"type":"object"}')
+        cid = w.register_channel("/camera", "json", sid)
+        w.add_message(cid, log_time=1, data=b"{}", publish_time=1)
+        w.finish()
+    with pytest.raises(ValueError, match="no run-log channels"):
+        Playback(foreign)
+
+    with pytest.raises(ValueError, match="no such topic"):
+        Playback(run_log, topics=["/ema/state", "/nope"])
+    with pytest.raises(ValueError, match="speed"):
+        Playback(run_log, speed=0.0)
+
+
+def test_plays_the_log_of_a_crashed_run(tmp_path, run_log):
+    """A log cut short (no summary, a torn last record) plays what it holds."""
+    data = run_log.read_bytes()
+    crashed = tmp_path / "crashed.mcap"
+    crashed.write_bytes(data[:len(data) * 2 // 3])
+    info = read_log(crashed)
+    assert not info.complete
+    pb = Playback(crashed, speed=20.0, port=0)
+    try:
+        pb.start()
+
+        async def main() -> FoxgloveClient:
+            client = await FoxgloveClient.connect(pb.port)
+            await client.subscribe_all()
+            await until(lambda: any(s.status == ENDED for s in client.states))
+            await client.close()
+            return client
+
+        client = asyncio.run(main())
+    finally:
+        pb.stop()
+    got = [(m.topic, m.log_time_ns, m.msg) for m in client.messages]
+    assert got == list(iter_messages(crashed))
+    assert 0 < len(got) == info.message_count < sum(
+        c.message_count for c in read_log(run_log).channels)
+
+
+def test_run_forever_stops_cleanly_on_ctrl_c(run_log):
+    pb = Playback(run_log, port=0)
+    serving = []
+
+    def ctrl_c() -> None:
+        try:
+            with socket.create_connection(("127.0.0.1", pb.port), 1):
+                serving.append(pb.port)
+        finally:
+            _thread.interrupt_main()  # Ctrl-C as a terminal delivers it: in the main thread
+
+    timer = threading.Timer(0.3, ctrl_c)
+    timer.start()
+    try:
+        pb.run_forever()  # returns once stopped
+    finally:
+        timer.cancel()
+        pb.stop()
+    assert serving == [pb.port] and pb.port != 0
+    assert pb.wait(0)  # stopped
+    assert _refused_within(("127.0.0.1", serving[0]), 2.0), "the server is still listening"
+
+
+def _refused_within(address: tuple[str, int], timeout_s: float) -> bool:
+    """The SDK's server.stop() closes the listening socket a moment after it returns."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(address, 1).close()
+        except OSError:
+            return True
+        time.sleep(0.02)
+    return False
