@@ -5,7 +5,7 @@ import pytest
 
 from sim_targets.ema import Plant
 from sim_targets.ema import layout as L
-from sim_targets.ema.kernel import PAIR_NEG, PAIR_POS, sector, shapes
+from sim_targets.ema.bridge import PAIR_NEG, PAIR_POS, sector, shapes
 
 
 def test_trapezoids_are_flat_topped_in_their_sector():
