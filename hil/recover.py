@@ -59,7 +59,7 @@ def recover(src: str | Path, out: str | Path) -> Recovered:
                 attachments.append(r)
     out.parent.mkdir(parents=True, exist_ok=True)
     n, first, last = 0, None, None
-    with open(src, "rb") as f, open(out, "xb") as g:
+    with open(src, "rb") as f, open(out, "xb") as g:  # never overwrite a file
         w = Writer(g, compression=CompressionType.ZSTD)
         w.start(profile=info.profile, library=info.library + " (recovered by hil)")
         sid = {k: w.register_schema(s.name, s.encoding, s.data) for k, s in schemas.items()}
@@ -78,5 +78,8 @@ def recover(src: str | Path, out: str | Path) -> Recovered:
             first = t_ns if first is None else first
             last = t_ns
         w.finish()
+    if n == 0:
+        out.unlink(missing_ok=True)
+        raise ValueError("no message survived: nothing to recover")
     flush = float(info.metadata.get("run", {}).get("flush_period_s", 0.5))
     return Recovered(src, out, n, (last - first) / 1e9 if n else 0.0, info.complete, flush)

@@ -125,7 +125,7 @@ def recorded_strokes(path: str | Path) -> tuple[list[RecordedStroke], object, li
             continue
         rec = {f: np.array([state[k][f] for k in sel], dtype=float)
                for f in ("position_mm", "speed_rpm", "phase_current_arms", "idc_a", "vdc_v",
-                         "speed_demand_rpm")}
+                         "speed_demand_rpm", "v_dem_v")}
         rec["force_n"] = np.array([force[k]["actual_n"] for k in sel], dtype=float)
         before = [k for k in keys if k * 1e-6 <= t0 + 1e-9]
         f0 = force[before[-1]]["actual_n"] if before else rec["force_n"][0]
@@ -181,8 +181,10 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
     if not (abs(x0) < 1e-3 or abs(x0 - plant.stroke) < 1e-3):
         plant.x[L.S_ACU] = L.ACU_HALTED  # a stroke that starts mid-travel (after a stop)
     plant.rec_every = max(1, round(tick / plant.h))
-    # Same clock as the record: the ACU samples its PI on a 10 ms grid of run time, so
-    # the plant must see the command at the same phase of that grid.
+    # Same clock as the record: the simulated ACU samples its PI on a 10 ms grid of run
+    # time, so the plant must see the command at the same phase of that grid. (A real
+    # ACU's grid is its own; for a hardware log this alignment is an approximation that
+    # shifts the model by up to one PI period.)
     plant.x[L.S_STEP] = round(s.t_cmd / plant.h)
     plant.x[L.S_T] = plant.x[L.S_STEP] * plant.h
     u = plant.u
@@ -236,8 +238,33 @@ def stroke_phases(speed_demand_rpm: np.ndarray) -> np.ndarray:
     return phase
 
 
+def power_frame_ticks(s: RecordedStroke, period: int = 10) -> np.ndarray:
+    """Ticks at which the ACU's 10 ms ACU_POWER frame (bus V and I, V_dem, speed demand)
+    refreshed the record: the grid phase most of the changes fall on."""
+    fields = ("idc_a", "vdc_v", "v_dem_v", "speed_demand_rpm")
+    changed = np.zeros(s.t.size, dtype=bool)
+    for f in fields:
+        changed[1:] |= np.diff(s.rec[f]) != 0.0
+    idx = np.flatnonzero(changed)
+    phase = int(np.bincount(idx % period, minlength=period).argmax()) if idx.size else 0
+    return np.arange(phase, s.t.size, period)
+
+
+def held(values: np.ndarray, ticks: np.ndarray) -> np.ndarray:
+    """``values`` sampled at ``ticks`` and held until the next one (as the record is)."""
+    out = values.copy()
+    if ticks.size:
+        last = np.searchsorted(ticks, np.arange(values.size), side="right") - 1
+        ok = last >= 0
+        out[ok] = values[ticks[last[ok]]]
+    return out
+
+
 def compare(s: RecordedStroke, model: dict[str, np.ndarray]) -> dict[str, dict]:
     phases = stroke_phases(s.rec["speed_demand_rpm"])
+    # The DC current reaches the record only with the 10 ms ACU_POWER frame: compare it
+    # with the model's sampled and held the same way, not with a fresh value every tick.
+    model = dict(model, idc_a=held(model["idc_a"], power_frame_ticks(s)))
     out = {}
     for name, (field_, unit) in SIGNALS.items():
         rec, mod = s.rec[field_], model[name]

@@ -79,11 +79,14 @@ def test_replay_with_the_same_model_reproduces_the_retraction_to_can_resolution(
 
 def test_the_extension_follows_the_record_until_the_pulsing_drifts(same):
     """Why the extension is not reproduced to its end: with the aiding load the drive
-    pulses between Grounded Mode and CDM, and inside a tick the braking current and the
-    servo's force change together faster than a 1 kHz record of the force can say (even
-    as a tick average). The replay follows the record to CAN resolution through the ramp
-    and the first pulses; then a sub-rpm difference flips one Grounded/CDM decision of
-    the 100 Hz PI and the limit cycle's phase drifts (see the issue note)."""
+    pulses between Grounded Mode and CDM, a limit cycle whose phase depends sensitively on
+    the state: a sub-rpm difference flips one Grounded/CDM decision of the 100 Hz PI and
+    from there the phase drifts. The record cannot carry the plant's inputs exactly (the
+    load cell as a 1 ms average quantised to 0.5 N, the bus voltage every 10 ms, and in
+    the bench the efficiency sees the instantaneous force, in the replay the tick mean).
+    Even the world's exact tick-averaged force, unquantised, drifts after ~1-2 s (issue
+    note). The replay follows the record to CAN resolution through the ramp and the first
+    pulses."""
     ext = next(s for s in same.strokes if s.stroke.direction == "extend")
     s = ext.stroke
     err = np.abs(ext.model["speed_rpm"] - s.rec["speed_rpm"])
@@ -147,13 +150,15 @@ def test_a_log_without_the_needed_channels_gets_a_clear_error(tmp_path, capsys):
 
 
 KILL_PLAN = """
-import sys
+import time
 NAME = "killme"
 def run(bench):
     bench.supply(28.0, 30.0, settle_s=0.1)
     for k in range(20):
         bench.stroke("extend" if k % 2 == 0 else "retract", 1.0, timeout_s=20.0, case=f"s{k}")
         print(f"T {bench.t:.3f}", flush=True)
+        if bench.t > 15.0:
+            time.sleep(600)  # the run stands still here, at a run time the test knows
 """
 
 
@@ -183,18 +188,27 @@ def test_a_run_killed_by_sigkill_is_recovered_and_replayed(tmp_path, capsys):
     assert "no summary" in err and "lost" in err
     info = read_log(fixed)
     assert info.complete
-    # The run had reached `reached` s when its script printed; nothing older than the
-    # flush period (0.5 s of run time) before that may be missing.
-    assert info.end_ns is not None
-    last_t = max(c["t_s"] for c in info.cases)
-    assert info.duration_s >= reached - 0.5 - 0.05
-    assert last_t >= reached - 2.0  # /case messages come with each stroke's phases
+    # The run stood at `reached` s of run time when it was killed: at most the flush
+    # period (0.5 s of run time) may be missing from its end.
+    assert reached > 15.0
+    start_ns = int(info.metadata["run"]["start_epoch_ns"])
+    last_s = (info.end_ns - start_ns) / 1e9
+    assert reached - 0.5 - 1e-3 <= last_s <= reached + 1e-3
 
-    for log in (damaged, fixed):
-        strokes, _, warnings = recorded_strokes(log)
-        assert len(strokes) >= 2
-        assert (not warnings) == (log == fixed) or log == fixed
+    damaged_strokes, _, damaged_warnings = recorded_strokes(damaged)
+    fixed_strokes, _, fixed_warnings = recorded_strokes(fixed)
+    assert len(damaged_strokes) == len(fixed_strokes) >= 2
+    assert any("no summary" in w for w in damaged_warnings)
+    assert not any("no summary" in w for w in fixed_warnings)
     res = replay(damaged)
     assert res.warnings and "no summary" in res.warnings[0]
     done = [s for s in res.strokes if s.stroke.complete]
     assert done and all(s.signals["position_mm"]["rmse"] < 0.1 for s in done)
+
+
+def test_recover_refuses_a_file_with_nothing_left(run_log, tmp_path, capsys):
+    stub = tmp_path / "stub.mcap"
+    stub.write_bytes(run_log.read_bytes()[:30])  # the magic and a torn header
+    assert main(["log", "recover", str(stub), "-o", str(tmp_path / "r.mcap")]) == 3
+    assert "nothing to recover" in capsys.readouterr().err
+    assert not (tmp_path / "r.mcap").exists()
