@@ -156,6 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", metavar="DIR", default="logs",
                     help="where the comparison MCAP goes (default logs/)")
     rp.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    rp.add_argument("--commanded", action="store_true",
+                    help="simulated runs: re-run the whole world from the recorded commands "
+                         "(supply program, valve, ACU requests) and check it reproduces the "
+                         "record to the resolution of its frames (self-consistency)")
     rp.add_argument("--play", action="store_true",
                     help="re-publish the log to a live viewer instead (foxglove-sdk)")
     rp.add_argument("--speed", type=float, default=1.0, help="playback speed factor")

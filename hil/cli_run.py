@@ -255,7 +255,24 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return _play(args)
     from sim_targets.ema import ParameterError
 
-    from .replay import ReplayError, replay
+    from .replay import ReplayError, replay, replay_commanded
+
+    if args.commanded:
+        try:
+            res = replay_commanded(args.log)
+        except FileNotFoundError:
+            raise InputError(f"{args.log}: no such file") from None
+        except (ReplayError, ParameterError, KeyError) as exc:
+            raise InputError(f"{args.log}: cannot re-run it: {exc}") from None
+        ok = all(v <= 0.5 + 1e-6 for v in res["max_error_lsb"].values())
+        if args.json:
+            print(json_text({**res, "reproduced": ok}))
+        else:
+            print(f"{res['log']}: {res['ticks']} ticks re-run; largest error per signal, in "
+                  "units of its frame's resolution: " + ", ".join(
+                      f"{k} {v:.3f}" for k, v in res["max_error_lsb"].items())
+                  + (" -> reproduced" if ok else " -> NOT reproduced"))
+        return EXIT_OK if ok else EXIT_FAIL
 
     try:
         res = replay(args.log, params=args.model, fidelity=args.fidelity, out_dir=args.out)

@@ -14,11 +14,16 @@ comparison gives the RMSE, the largest error, the correlation, and *where* the e
 sits: the phase of the stroke (ramp, plateau, approach, creep), the time window and the
 drive mode at the largest error, and the RMSE per phase and per drive mode.
 
-Inputs are reconstructed, so a replay of a simulated run is not bit-exact: the load cell
+That is the replay for any log, real or simulated. Its inputs are measured, so a replay
+of a simulated run is not bit-exact: the load cell
 is read as its average over each tick (the rod's impulse is exact, its shape inside the
 tick is not), quantised to 0.5 N; the ACU reports the bus voltage at 100 Hz; and the CAN
 frames quantise the outputs (0.01 mm, 1 rpm, 0.01 A). The self-consistency figures in
-the tests and the issue note measure what that costs.
+the tests and the issue note measure what that costs: the retraction is reproduced to
+CAN resolution; an extension, whose Grounded/CDM pulsing is a limit cycle that amplifies
+any difference, only for its first ~2 s. :func:`replay_commanded` is the complete-input
+replay of a simulated run: the whole world re-run from the recorded commands, which
+reproduces every tick to the resolution of the frames.
 """
 
 from __future__ import annotations
@@ -349,3 +354,95 @@ def _model_state(s: RecordedStroke, m: dict, i: int, t: float) -> dict:
                 s.rec["speed_demand_rpm"][i]), "vdc_v": float(s.rec["vdc_v"][i]),
             "idc_a": float(m["idc_a"][i])}
 
+
+
+# --- the commanded replay: a simulated run re-run from its recorded commands --------------
+
+def replay_commanded(log_path: str | Path) -> dict:
+    """Re-run a *simulated* run's whole world (EMA, servo, supply) from the commands the
+    log recorded: the supply program (``/supply/program``), the valve and
+    bypass commands (``/load/force``) and the ACU move requests (``/case`` "moving"),
+    each applied with the latency of its path (the CAN peers take frames in after each
+    tick), with the model parameters and fidelity from the log's metadata. If the log is
+    complete, the world's outputs match the record to the resolution of the frames that
+    carried them. Returns per signal the largest error in units of that resolution."""
+    import json as _json
+
+    from drivers.can_bus import load_dbc
+    from sim_targets.ema.params import validate
+    from sim_targets.world import SimWorld
+
+    path = Path(log_path)
+    info = read_log(path)
+    meta = info.metadata
+    if meta.get("bench", {}).get("simulated") != "True":
+        raise ReplayError(f"{path}: not a simulated run; a commanded replay needs the "
+                          "simulated world (use the measured-input replay)")
+    values = {tuple(k.split(".", 1)): v
+              for k, v in _json.loads(meta["parameters"]["values"]).items()}
+    prm = validate(values, meta["parameters"]["source"])
+    bench = _json.loads(meta["bench"]["config"])
+    world = SimWorld(prm, fidelity=bench["simulation"]["fidelity"],
+                     tick=1.0 / bench["loop"]["rate_hz"])
+    world.set_bypass(True)  # the I/O module's fail-safe state at power-up
+    ao = load_dbc("load_io.dbc").get_message_by_name("BENCH_IO_AO")
+    full_scale = bench["load_servo"]["valve_full_scale_v"]
+
+    def valve_as_sent(cmd: float, bypass: bool) -> tuple[float, bool]:
+        frame = ao.encode({"ao0_valve": min(max(cmd * full_scale, -10.0), 10.0),
+                           "counter": 0, "do0_bypass": int(bypass)}, strict=False)
+        code = ao.decode(frame, scaling=False)["ao0_valve"]
+        return min(max(code * ao.get_signal_by_name("ao0_valve").scale / 10.0, -1.0),
+                   1.0), bypass
+
+    tick_ns = round(world.tick_s * 1e9)
+    start = int(meta["run"]["start_epoch_ns"])
+    # What happens between the ticks: k -> actions applied before integrating tick k+1.
+    before: dict[int, list] = {}
+    for topic, t_ns, m in iter_messages(path, ("/supply/program", "/case", "/load/force"),
+                                        ordered=False):
+        k = round((t_ns - start) / tick_ns)
+        if topic == "/supply/program":  # programmed over GPIB: in force for the next tick
+            before.setdefault(k, []).append(("program", m))
+            if not m["output"]:  # the safe state: the unload and the stop go out at once
+                before.setdefault(k + 1, []).extend([("valve", valve_as_sent(0.0, True)),
+                                                     ("move", "stop")])
+        elif topic == "/case" and m["phase"] == "moving":  # CAN: the tick after next
+            before.setdefault(k + 1, []).append(("move", m["stroke"]))
+        elif topic == "/load/force":  # sent at tick k, taken in by the peer after k+1
+            before.setdefault(k + 1, []).append(("valve", valve_as_sent(
+                m["valve_cmd"], m["bypass_open"])))
+    rec = {round((t - start) / tick_ns): m
+           for _, t, m in iter_messages(path, ("/ema/state",), ordered=False)}
+    force = {round((t - start) / tick_ns): m["actual_n"]
+             for _, t, m in iter_messages(path, ("/load/force",), ordered=False)}
+    lsb = {"position_mm": 0.01, "speed_rpm": 1.0, "phase_current_arms": 0.01,
+           "load_cell_n": 0.5}
+    worst = dict.fromkeys(lsb, 0.0)
+    prog = {"vset": 0.0, "iset": 0.0}
+    from sim_targets import ports
+
+    for k in range(max(rec) + 1):
+        for kind, arg in before.get(k, ()):
+            if kind == "program":
+                if arg["output"]:
+                    prog.update(vset=arg["vset_v"], iset=arg["iset_a"])
+                world.program(prog["vset"], prog["iset"], arg["output"])
+            elif kind == "move":
+                world.command({"extend": ports.ACU_CMD_MOVE_DOWN, "retract":
+                               ports.ACU_CMD_MOVE_UP, "stop": ports.ACU_CMD_STOP}[arg])
+            else:
+                world.set_valve(arg[0])
+                world.set_bypass(arg[1])
+        world.tick()
+        r = rec.get(k + 1)
+        if r is None:
+            continue
+        fb = world.feedback()
+        got = {"position_mm": fb.position_m * 1e3, "speed_rpm": fb.speed_rpm,
+               "phase_current_arms": fb.phase_current_arms, "load_cell_n": world.load_cell()}
+        want = {**{n: r[n] for n in ("position_mm", "speed_rpm", "phase_current_arms")},
+                "load_cell_n": force[k + 1]}
+        for n in lsb:
+            worst[n] = max(worst[n], abs(got[n] - want[n]) / lsb[n])
+    return {"log": str(path), "ticks": len(rec), "max_error_lsb": worst}

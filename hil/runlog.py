@@ -159,6 +159,12 @@ SUPPLY = _object("Supply", "The HP 6032A bus supply's readback.", {
     "vset_v": _number("programmed voltage setpoint VSET [V]"),
     "iset_a": _number("programmed current limit ISET [A]"),
 }, optional=("vset_v", "iset_a"))
+SUPPLY_PROGRAM = _object("SupplyProgram", "The supply's program, written when it changes.", {
+    "t_s": T_S,
+    "output": _boolean("output relay as programmed: OUT 1 (true) or OUT 0 (false)"),
+    "vset_v": _number("programmed voltage setpoint VSET [V] (with output true)"),
+    "iset_a": _number("programmed current limit ISET [A] (with output true)"),
+}, optional=("vset_v", "iset_a"))
 LOOP_TIMING = _object("LoopTiming", "The bench loop's own timing, once per tick.", {
     "t_s": T_S,
     "compute_us": _number("duration of the previous tick's work [us]"),
@@ -237,6 +243,7 @@ TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic("/ema/state", "ema_hil.EmaState", EMA_STATE),
     Topic("/load/force", "ema_hil.LoadForce", LOAD_FORCE),
     Topic("/supply", "ema_hil.Supply", SUPPLY),
+    Topic("/supply/program", "ema_hil.SupplyProgram", SUPPLY_PROGRAM),
     Topic("/loop/timing", "ema_hil.LoopTiming", LOOP_TIMING),
     Topic("/case", "ema_hil.Case", CASE),
     Topic("/verdict", "ema_hil.Verdict", VERDICT),

@@ -285,6 +285,7 @@ class BenchSession:
         psu.set_voltage(vdc)
         psu.output(True)
         self.log.event(self.t, 2, f"supply {vdc:g} V, limit {current_limit_a:g} A")
+        self._log_program(vdc, current_limit_a, True)
 
         def settled() -> bool:
             s = self._supply
@@ -404,7 +405,17 @@ class BenchSession:
         """Unload, stop the EMA, supply output off (each tried even if one fails)."""
         self.loaded = False
         self.load_scale = 0.0
-        return self.bench.safe()
+        failed = self.bench.safe()
+        self._log_program(float("nan"), float("nan"), False)
+        return failed
+
+    def _log_program(self, vset: float, iset: float, on: bool) -> None:
+        """The supply's program as it changes: with the valve commands in /load/force and
+        the ACU requests in /case, the inputs a simulated run can be re-run from."""
+        msg = {"t_s": self.t, "output": on}
+        if on:
+            msg.update(vset_v=vset, iset_a=iset)
+        self.log.write("/supply/program", self.t, msg)
 
 
 def run_plan(session: BenchSession, plan) -> None:

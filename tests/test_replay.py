@@ -212,3 +212,43 @@ def test_recover_refuses_a_file_with_nothing_left(run_log, tmp_path, capsys):
     assert main(["log", "recover", str(stub), "-o", str(tmp_path / "r.mcap")]) == 3
     assert "nothing to recover" in capsys.readouterr().err
     assert not (tmp_path / "r.mcap").exists()
+
+
+def test_a_simulated_run_re_run_from_its_commands_reproduces_every_tick(run_log, capsys):
+    """Self-consistency with complete inputs: the supply program, the valve commands and
+    the ACU requests, with the latencies of their paths. Every tick of both strokes,
+    extension pulsing included, to within half the resolution of the frame that carried
+    the value (0.01 mm, 1 rpm, 0.01 A, 0.5 N): numerical precision of the record."""
+    from hil.replay import replay_commanded
+
+    res = replay_commanded(run_log)
+    assert res["ticks"] > 10_000
+    for name, err in res["max_error_lsb"].items():
+        assert err <= 0.5 + 1e-6, (name, err)
+    assert main(["replay", str(run_log), "--commanded"]) == 0
+    assert "reproduced" in capsys.readouterr().out
+
+
+def test_the_commanded_replay_needs_a_simulated_run(run_log, tmp_path, capsys):
+    from mcap.writer import Writer  # a copy whose metadata says "real bench"
+
+    from hil.runlog import iter_raw
+
+    info = read_log(run_log)
+    p = tmp_path / "real.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start()
+        meta = dict(info.metadata)
+        meta["bench"] = {**meta["bench"], "simulated": "False"}
+        for name, data in meta.items():
+            w.add_metadata(name, data)
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        ch = {}
+        for topic, t, data in iter_raw(run_log, ("/ema/state", "/case")):
+            if topic not in ch:
+                ch[topic] = w.register_channel(topic, "json", sid)
+            w.add_message(ch[topic], t, data, t)
+        w.finish()
+    assert main(["replay", str(p), "--commanded"]) == 3
+    assert "not a simulated run" in capsys.readouterr().err

@@ -127,6 +127,10 @@ def _write_run(path: Path, params_file: Path, *, ticks: int = int(RUN_S * 1000))
                 put("/events", t, level="INFO", text=f"C1 {stroke}: {phase}")
                 if phase == "judged":
                     put("/verdict", t, _verdict(t, stroke))
+            if k in (0, ticks - 1):  # programmed at the start, off at the end
+                put("/supply/program", t, {"t_s": t, "output": k == 0,
+                                           **({"vset_v": 28.0, "iset_a": 40.0} if k == 0
+                                              else {})})
             moving = 200 <= k < 1400 or 1600 <= k < 2800
             put("/ema/state", t, _ema_state(t, k, moving, k < 1500))
             put("/load/force", t, _load_force(t, k))
@@ -186,7 +190,7 @@ def test_indexed_and_stream_readers_read_every_message_and_agree(run):
     counts = Counter(t for t, *_ in run["written"])
     stats = summary.statistics
     assert stats.message_count == len(run["written"])
-    assert stats.schema_count == stats.channel_count == len(TOPICS) == 7
+    assert stats.schema_count == stats.channel_count == len(TOPICS) == 8
     by_topic = {c.topic: c for c in summary.channels.values()}
     assert set(by_topic) == set(TOPICS) == set(counts)
     for topic, channel in by_topic.items():
