@@ -16,7 +16,7 @@ from pathlib import Path
 from mcap.records import Attachment, Channel, Metadata, Schema
 from mcap.writer import CompressionType, Writer
 
-from .runlog import _iter_scanned, _scan_records, read_log
+from .logread import _iter_scanned, _scan_records, read_log
 
 
 @dataclass
