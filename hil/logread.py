@@ -288,3 +288,33 @@ def _decoded(msg: Message, channels: dict[int, Channel], wanted: set[str] | None
         raise McapError(f"message on channel {msg.channel_id} before its channel record")
     if wanted is None or channel.topic in wanted:
         yield channel.topic, msg.log_time, json.loads(msg.data)
+
+
+@dataclass(frozen=True)
+class StrokeWindow:
+    """A stroke as the log delimits it: from its ``/case`` "moving" message to the next
+    ``/case`` message (normally "judged"; none if the log ends inside the stroke)."""
+
+    case: str
+    stroke: str  # extend / retract
+    nz: float
+    vdc_v: float
+    t_move_s: float  # run time of the move command [s]
+    t_end_s: float | None  # run time of the next /case message [s]; None: the log ends
+    judged: bool  # that next message is the stroke's "judged"
+
+
+def stroke_windows(cases: list[dict[str, Any]]) -> list[StrokeWindow]:
+    """The strokes of a run from its ``/case`` messages (``LogInfo.cases``)."""
+    out = []
+    for k, c in enumerate(cases):
+        if c.get("phase") != "moving":
+            continue
+        nxt = cases[k + 1] if k + 1 < len(cases) else None
+        nz, vdc = c.get("nz"), c.get("vdc_v")
+        out.append(StrokeWindow(str(c.get("case", "")), str(c.get("stroke", "")),
+                                float("nan") if nz is None else float(nz),
+                                float("nan") if vdc is None else float(vdc), float(c["t_s"]),
+                                None if nxt is None else float(nxt["t_s"]),
+                                nxt is not None and nxt.get("phase") == "judged"))
+    return out

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .logread import stroke_windows
 from .runlog import REPLAY_TOPICS, RunLog, encode_message, finite, iter_messages, iter_raw, read_log
 
 SIGNALS = {  # compared signal -> (recorded field, unit)
@@ -120,7 +121,9 @@ def recorded_strokes(path: str | Path) -> tuple[list[RecordedStroke], object, li
     if not keys:
         raise ReplayError(f"{path}: no ticks recorded")
     t_all = np.array(keys) * 1e-6
-    windows = _stroke_windows(info.cases, float(t_all[-1]))
+    windows = [(w.case, w.stroke, w.nz, w.t_move_s,
+                w.t_end_s if w.t_end_s is not None else float(t_all[-1]), w.judged)
+               for w in stroke_windows(info.cases)]
     if not windows:
         raise ReplayError(f"{path}: no stroke in the log (no /case 'moving' message)")
     strokes = []
@@ -146,20 +149,6 @@ def recorded_strokes(path: str | Path) -> tuple[list[RecordedStroke], object, li
             warnings.append(f"{case} {direction}: the log ends {t1 - t0:.2f} s into the "
                             "stroke (no verdict); replayed up to there")
     return strokes, info, warnings
-
-
-def _stroke_windows(cases: list[dict], t_last: float):
-    """(case, direction, nz, t_cmd, t_end, complete) from the /case phase messages."""
-    out = []
-    for i, c in enumerate(cases):
-        if c["phase"] != "moving":
-            continue
-        nxt = next((d for d in cases[i + 1:] if d["phase"] in ("judged", "moving", "setup")),
-                   None)
-        t_end = nxt["t_s"] if nxt is not None else t_last
-        out.append((c["case"], c["stroke"], c["nz"], c["t_s"], t_end,
-                    nxt is not None and nxt["phase"] == "judged"))
-    return out
 
 
 def _crash_warning(info) -> str:

@@ -35,6 +35,7 @@ from matplotlib.figure import Figure
 
 from . import __version__
 from .criteria import MEASUREMENTS, Judgement
+from .logread import stroke_windows
 from .runlog import LogInfo, iter_messages, read_log
 
 PANELS = 4  # load tracking, rod position, motor speed, phase current
@@ -193,14 +194,8 @@ def find_strokes(cases: Sequence[dict[str, Any]],
                  verdicts: Sequence[dict[str, Any]]) -> list[Stroke]:
     """The strokes of a run from its ``/case`` messages, each with its ``/verdict``: the
     first unused one of the same case and direction written at or after the move."""
-    strokes = []
-    for k, c in enumerate(cases):
-        if c.get("phase") != "moving":
-            continue
-        t_end = cases[k + 1]["t_s"] if k + 1 < len(cases) else None
-        strokes.append(Stroke(len(strokes) + 1, str(c.get("case", "")),
-                              str(c.get("stroke", "")), float(c.get("nz") or math.nan),
-                              float(c.get("vdc_v") or math.nan), float(c["t_s"]), t_end))
+    strokes = [Stroke(n, w.case, w.stroke, w.nz, w.vdc_v, w.t_move_s, w.t_end_s)
+               for n, w in enumerate(stroke_windows(list(cases)), start=1)]
     unused = [v for v in verdicts if v.get("stroke") != "check"]
     for s, nxt in zip(strokes, [*strokes[1:], None], strict=False):
         for v in unused:
