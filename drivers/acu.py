@@ -23,7 +23,7 @@ import can
 from cantools.database import DecodeError
 from cantools.database.can import Database, Message
 
-from .can_bus import Cyclic, cycle_s, load_dbc
+from .can_bus import Cyclic, LinkTimeout, cycle_s, load_dbc
 
 
 class AcuCmd(IntEnum):
@@ -70,16 +70,10 @@ _MODES = frozenset(m.value for m in AcuMode)
 _DRIVES = frozenset(d.value for d in DriveMode)
 
 
-class AcuFeedbackTimeout(TimeoutError):
+class AcuFeedbackTimeout(LinkTimeout):
     """A feedback message of the ACU has not arrived for longer than its timeout."""
 
-    def __init__(self, message: str, silent_s: float, timeout_s: float, *, never: bool):
-        self.message = message
-        self.silent_s = silent_s
-        self.timeout_s = timeout_s
-        since = "never received since the driver started" if never else "silent"
-        super().__init__(f"ACU feedback lost: {message} {since} for {silent_s * 1e3:.1f} ms "
-                         f"(limit {timeout_s * 1e3:.1f} ms)")
+    link = "ACU feedback"
 
 
 @dataclass(frozen=True)

@@ -26,6 +26,21 @@ DBC_DIR = Path(__file__).resolve().parent
 TIME_EPS_S = 1e-9
 
 
+class LinkTimeout(TimeoutError):
+    """A message of a CAN node has not arrived for longer than its timeout. ``link``
+    names the node in the message (subclasses set it)."""
+
+    link = "CAN link"
+
+    def __init__(self, message: str, silent_s: float, timeout_s: float, *, never: bool):
+        self.message = message
+        self.silent_s = silent_s
+        self.timeout_s = timeout_s
+        since = "never received since the driver started" if never else "silent"
+        super().__init__(f"{self.link} lost: {message} {since} for {silent_s * 1e3:.1f} ms "
+                         f"(limit {timeout_s * 1e3:.1f} ms)")
+
+
 class CanConfigError(RuntimeError):
     """The configured CAN interface or channel cannot be opened."""
 

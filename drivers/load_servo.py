@@ -32,7 +32,7 @@ import can
 from cantools.database import DecodeError
 from cantools.database.can import Database
 
-from .can_bus import CanConfig, cycle_s, load_dbc, open_bus
+from .can_bus import CanConfig, LinkTimeout, cycle_s, load_dbc, open_bus
 
 
 class IoStatus(IntFlag):
@@ -81,16 +81,10 @@ class LoadIoConfig:
                              f"got {self.node_id!r}")
 
 
-class LoadIoTimeout(TimeoutError):
+class LoadIoTimeout(LinkTimeout):
     """A message of the I/O module has not arrived for longer than its timeout."""
 
-    def __init__(self, message: str, silent_s: float, timeout_s: float, *, never: bool):
-        self.message = message
-        self.silent_s = silent_s
-        self.timeout_s = timeout_s
-        since = "never received since the driver started" if never else "silent"
-        super().__init__(f"load-servo I/O lost: {message} {since} for {silent_s * 1e3:.1f} ms"
-                         f" (limit {timeout_s * 1e3:.1f} ms)")
+    link = "load-servo I/O"
 
 
 @dataclass(frozen=True)

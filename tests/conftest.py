@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import uuid
 
 import pytest
 
@@ -19,6 +20,52 @@ def pytest_addoption(parser):
                      help="CAN bus of a real ACU, e.g. socketcan:can0")
     parser.addoption("--hw-load-can", default=None, metavar="INTERFACE:CHANNEL",
                      help="CAN bus of the real load-servo I/O module, e.g. socketcan:can1")
+
+
+@pytest.fixture
+def channel(request):
+    """A virtual CAN channel of this test's own: virtual channels are per process, and a
+    fresh name keeps two tests of one worker from ever sharing a bus."""
+    return f"{request.node.name}-{uuid.uuid4().hex[:8]}"
+
+
+NOMINAL_PLAN = """\
+[plan]
+name = "nominal-test"
+description = "one case for the replay and report tests"
+settle_s = 0.2
+
+[defaults]
+current_limit_a = 30.0
+stroke_timeout_s = 20.0
+
+[defaults.criteria]
+completed = { equals = 1 }
+
+[[case]]
+name = "nominal"
+nz = 1.0
+vdc = 28.0
+"""
+
+
+@pytest.fixture(scope="session")
+def nominal_log(tmp_path_factory):
+    """One nominal case (extension + retraction) run on the simulated bench, averaged
+    plant (~4 s), shared by every test that reads a real run log."""
+    from dataclasses import replace
+
+    from hil.config import load_bench
+    from hil.plan import load_plan
+    from hil.run import execute
+
+    d = tmp_path_factory.mktemp("nominal")
+    (d / "nominal.toml").write_text(NOMINAL_PLAN)
+    cfg = load_bench(None)
+    cfg = replace(cfg, simulation=replace(cfg.simulation, fidelity="averaged"))
+    outcome = execute(load_plan(d / "nominal.toml"), cfg, out_dir=d / "logs")
+    assert outcome.passed and len(outcome.results) == 2, outcome.summary()
+    return outcome.log_path
 
 
 @pytest.fixture(scope="session")

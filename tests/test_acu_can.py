@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import uuid
 
 import can
+import can_fakes
 import pytest
+from can_fakes import TICK, Clock
 
 from drivers.acu import (
     AcuCmd,
@@ -36,40 +37,10 @@ from sim_targets import ports
 from sim_targets.acu_peer import SimAcu
 
 DB = load_dbc("acu.dbc")
-TICK = 1e-3
 
 
-@pytest.fixture
-def channel(request):
-    # Virtual channels are per process; a fresh name per test also keeps two tests of
-    # one worker from ever sharing a bus.
-    return f"{request.node.name}-{uuid.uuid4().hex[:8]}"
-
-
-class Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        return self.t
-
-
-class Wire:
-    """The far end of the driver's bus: what the driver sent, and frames to inject."""
-
-    def __init__(self, channel):
-        self.bus = can.Bus(interface="virtual", channel=channel)
-
-    def sent(self):
-        out = []
-        while (f := self.bus.recv(timeout=0)) is not None:
-            out.append((DB.get_message_by_frame_id(f.arbitration_id).name, f.data.hex(" ")))
-        return out
-
-    def inject(self, name, data_hex, *, extended=False):
-        frame_id = DB.get_message_by_name(name).frame_id if isinstance(name, str) else name
-        self.bus.send(can.Message(arbitration_id=frame_id, data=bytes.fromhex(data_hex),
-                                  is_extended_id=extended))
+def Wire(channel):  # noqa: N802 (the shared Wire, named by this file's DBC)
+    return can_fakes.Wire(channel, DB)
 
 
 @pytest.fixture

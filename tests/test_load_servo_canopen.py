@@ -8,11 +8,10 @@ fake LoadServoPort, in simulated time.
 
 from __future__ import annotations
 
-import uuid
-
 import can
 import canopen
 import pytest
+from can_fakes import TICK, Clock, FakeServo, Wire
 from canopen.objectdictionary import ODArray, datatypes, import_od
 
 from drivers.can_bus import CanConfig
@@ -20,38 +19,7 @@ from drivers.load_servo import BACKENDS, IoStatus, LoadIoConfig, LoadIoTimeout, 
 from drivers.load_servo_canopen import EDS_PATH, Cia401Module, load_eds
 from sim_targets.canopen_io_peer import OPERATIONAL, PRE_OPERATIONAL, STOPPED, SimCia401Io
 
-TICK = 1e-3
 V_LSB = 10.0 / 32767  # AO1 and AI2: +-32767 = +-10 V
-
-
-@pytest.fixture
-def channel(request):
-    return f"{request.node.name}-{uuid.uuid4().hex[:8]}"
-
-
-class Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        return self.t
-
-
-class Wire:
-    """The far end of the bus: frames sent to it as (COB-ID, hex bytes), frames to inject."""
-
-    def __init__(self, channel):
-        self.bus = can.Bus(interface="virtual", channel=channel)
-
-    def sent(self):
-        out = []
-        while (f := self.bus.recv(timeout=0)) is not None:
-            out.append((f.arbitration_id, f.data.hex(" ")))
-        return out
-
-    def inject(self, cob_id, data_hex):
-        self.bus.send(can.Message(arbitration_id=cob_id, data=bytes.fromhex(data_hex),
-                                  is_extended_id=False))
 
 
 def config(channel, **kw):
@@ -262,38 +230,6 @@ def test_a_module_booting_after_open_is_started_but_not_rebooted(link):
 
 
 # --- the module peer end to end ---------------------------------------------------------
-
-
-class FakeServo:
-    """A LoadServoPort with settable sensor readings; remembers every valve command."""
-
-    def __init__(self):
-        self.t = 0.0
-        self._hooks = []
-        self.valve = []
-        self.force_n = 0.0
-        self.position_m = 0.1
-        self.bypass = None
-
-    def add_tick_hook(self, hook):
-        self._hooks.append(hook)
-
-    def set_valve(self, cmd):
-        self.valve.append(cmd)
-
-    def set_bypass(self, open_):
-        self.bypass = open_
-
-    def load_cell(self):
-        return self.force_n
-
-    def lvdt(self):
-        return self.position_m
-
-    def tick(self):
-        self.t += TICK
-        for hook in self._hooks:
-            hook(self.t)
 
 
 def test_peer_frames_byte_by_byte(channel):

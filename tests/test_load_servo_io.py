@@ -8,10 +8,11 @@ fake LoadServoPort, in simulated time.
 from __future__ import annotations
 
 import math
-import uuid
 
 import can
+import can_fakes
 import pytest
+from can_fakes import TICK, Clock, FakeServo
 
 from drivers.can_bus import CanConfig, CanConfigError, bus_load, load_dbc
 from drivers.load_servo import (
@@ -24,38 +25,11 @@ from drivers.load_servo import (
 from sim_targets.load_io_peer import SimLoadIo
 
 DB = load_dbc("load_io.dbc")
-TICK = 1e-3
 V_LSB = 10.0 / 32767  # AO and LVDT input: +-32767 = +-10 V
 
 
-@pytest.fixture
-def channel(request):
-    return f"{request.node.name}-{uuid.uuid4().hex[:8]}"
-
-
-class Clock:
-    def __init__(self):
-        self.t = 0.0
-
-    def __call__(self):
-        return self.t
-
-
-class Wire:
-    """The far end of the bus: frames sent to it, frames to inject."""
-
-    def __init__(self, channel):
-        self.bus = can.Bus(interface="virtual", channel=channel)
-
-    def sent(self):
-        out = []
-        while (f := self.bus.recv(timeout=0)) is not None:
-            out.append((DB.get_message_by_frame_id(f.arbitration_id).name, f.data.hex(" ")))
-        return out
-
-    def inject(self, name, data_hex):
-        self.bus.send(can.Message(arbitration_id=DB.get_message_by_name(name).frame_id,
-                                  data=bytes.fromhex(data_hex), is_extended_id=False))
+def Wire(channel):  # noqa: N802 (the shared Wire, named by this file's DBC)
+    return can_fakes.Wire(channel, DB)
 
 
 def config(channel, **kw):
@@ -212,38 +186,6 @@ def test_silence_from_the_start(link):
 
 
 # --- the module peer end to end ---------------------------------------------------------
-
-
-class FakeServo:
-    """A LoadServoPort with settable sensor readings; remembers every valve command."""
-
-    def __init__(self):
-        self.t = 0.0
-        self._hooks = []
-        self.valve = []
-        self.force_n = 0.0
-        self.position_m = 0.1
-        self.bypass = None
-
-    def add_tick_hook(self, hook):
-        self._hooks.append(hook)
-
-    def set_valve(self, cmd):
-        self.valve.append(cmd)
-
-    def set_bypass(self, open_):
-        self.bypass = open_
-
-    def load_cell(self):
-        return self.force_n
-
-    def lvdt(self):
-        return self.position_m
-
-    def tick(self):
-        self.t += TICK
-        for hook in self._hooks:
-            hook(self.t)
 
 
 class Sim:

@@ -14,44 +14,22 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from hil.cli import main
-from hil.config import load_bench
-from hil.plan import load_plan
 from hil.replay import recorded_strokes, replay
-from hil.run import execute
 from hil.runlog import read_log
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAMS = ROOT / "sim_targets" / "ema" / "params.toml"
-PLAN = """[plan]
-name = "nominal"
-[defaults]
-current_limit_a = 30.0
-stroke_timeout_s = 20.0
-[defaults.criteria]
-completed = { equals = 1 }
-[[case]]
-name = "nominal"
-nz = 1.0
-vdc = 28.0
-"""
 
 
 @pytest.fixture(scope="module")
-def run_log(tmp_path_factory):
-    d = tmp_path_factory.mktemp("replay")
-    (d / "plan.toml").write_text(PLAN)
-    cfg = load_bench(None)
-    cfg = replace(cfg, simulation=replace(cfg.simulation, fidelity="averaged"))
-    outcome = execute(load_plan(d / "plan.toml"), cfg, out_dir=d)
-    assert outcome.passed
-    return outcome.log_path
+def run_log(nominal_log):
+    return nominal_log
 
 
 def _variant(tmp_path, key, factor):

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,45 +18,16 @@ from matplotlib.colors import to_rgb
 from matplotlib.image import imread
 from PIL import Image
 
-from hil.config import load_bench
-from hil.plan import load_plan
 from hil.report import DPI, FIGSIZE_IN, PANELS, TEST_COLOR, build_report
-from hil.run import execute
 from hil.runlog import REPLAY_TOPICS, RunLog, iter_messages, read_log
-
-PLAN = """\
-[plan]
-name = "report-test"
-description = "one case for the report tests"
-settle_s = 0.2
-
-[defaults]
-current_limit_a = 30.0
-stroke_timeout_s = 20.0
-
-[defaults.criteria]
-completed = { equals = 1 }
-
-[[case]]
-name = "nominal"
-nz = 1.0
-vdc = 28.0
-"""
 
 SPEED_GAIN, POSITION_OFFSET_MM, CURRENT_GAIN = 1.05, 0.5, 0.95
 COPIED = ("/ema/state", "/load/force", "/supply", "/case", "/verdict", "/events")
 
 
 @pytest.fixture(scope="module")
-def run_log(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("report")
-    plan_file = tmp / "report_test.toml"
-    plan_file.write_text(PLAN)
-    cfg = load_bench(None)
-    cfg = replace(cfg, simulation=replace(cfg.simulation, fidelity="averaged"))
-    outcome = execute(load_plan(plan_file), cfg, out_dir=tmp / "logs")
-    assert outcome.passed and len(outcome.results) == 2, outcome.summary()
-    return outcome.log_path
+def run_log(nominal_log):
+    return nominal_log
 
 
 @pytest.fixture(scope="module")
@@ -203,7 +173,7 @@ def test_index_holds_the_verdicts_and_the_log_metadata(report, run_log):
     md = report.markdown_path.read_text()
     page = report.index_path.read_text()
     for text in (md, page):
-        assert "report-test" in text  # plan name
+        assert "nominal-test" in text  # plan name
         assert info.metadata["software"]["version"] in text
         assert "virtual" in text  # pacing
         assert info.metadata["run"]["start_utc"] in text

@@ -109,10 +109,10 @@ def test_the_log_is_complete_and_readable(six_case):
 def test_the_real_log_validates_and_both_mcap_readers_agree(six_case):
     """What hil run wrote (not a synthetic log): every message against its channel's
     schema, the indexed reader and the stream reader message for message."""
+    from log_checks import validate
     from mcap.reader import make_reader
     from mcap.records import Channel, Message
     from mcap.stream_reader import StreamReader
-    from test_runlog import _validate
 
     outcome, _ = six_case
     with open(outcome.log_path, "rb") as f:
@@ -126,7 +126,7 @@ def test_the_real_log_validates_and_both_mcap_readers_agree(six_case):
             if schema.id not in schemas:
                 schemas[schema.id] = json.loads(schema.data)
             data = json.loads(msg.data)
-            assert not _validate(data, schemas[schema.id]), (channel.topic, data)
+            assert not validate(data, schemas[schema.id]), (channel.topic, data)
     channels, streamed = {}, []
     with open(outcome.log_path, "rb") as f:
         for r in StreamReader(f).records:
@@ -139,12 +139,12 @@ def test_the_real_log_validates_and_both_mcap_readers_agree(six_case):
 
 
 def test_the_real_log_reads_in_mcap_core_under_node(six_case):
-    from test_runlog import _node_counts
+    from log_checks import node_counts
 
     outcome, _ = six_case
     info = read_log(outcome.log_path)
     counts = {c.topic: c.message_count for c in info.channels}
-    out = _node_counts(outcome.log_path)
+    out = node_counts(outcome.log_path)
     assert {t: v["count"] for t, v in out["indexed"]["topics"].items()} == counts
 
 

@@ -17,6 +17,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from log_checks import (
+    ANNOTATIONS,
+    CHECKED,
+    foxglove_rejects,
+    node_counts,
+    schema_keywords,
+    validate,
+)
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message
@@ -32,13 +40,7 @@ from hil.runlog import (
     read_log,
 )
 
-try:  # the real validator where it is installed; the checker below otherwise
-    import jsonschema
-except ImportError:
-    jsonschema = None
-
 ROOT = Path(__file__).resolve().parents[1]
-MCAP_JS = ROOT / "tools" / "mcap-js"
 EPOCH_NS = 1_765_620_000 * 10**9  # 2025-12-13T10:00:00Z
 FLUSH_S = 0.5
 RUN_S = 3.0
@@ -247,122 +249,19 @@ def test_metadata_and_attachments_round_trip(run):
 
 # --- the schemas --------------------------------------------------------------------------
 
-ANNOTATIONS = {"title", "description", "$comment"}
-CHECKED = {"type", "properties", "required", "items", "minItems", "maxItems", "enum",
-           "const", "oneOf", "minimum", "maximum", "additionalProperties"}
-TYPES = {"object": dict, "array": list, "string": str, "boolean": bool, "null": type(None)}
-
-
-def _is(value, type_name: str) -> bool:
-    if type_name == "number":
-        return isinstance(value, int | float) and not isinstance(value, bool)
-    if type_name == "integer":
-        return isinstance(value, int) and not isinstance(value, bool)
-    return isinstance(value, TYPES[type_name])
-
-
-def _errors(value, schema: dict, where: str = "$") -> list[str]:
-    """A small JSON Schema checker for the keywords in CHECKED (all that the run-log
-    schemas use; test_checker_knows_every_keyword_the_schemas_use holds it to that)."""
-    out = []
-    t = schema.get("type")
-    if t is not None and not any(_is(value, name) for name in
-                                 (t if isinstance(t, list) else [t])):
-        return [f"{where}: {value!r} is not {t}"]
-    if "enum" in schema and value not in schema["enum"]:
-        out.append(f"{where}: {value!r} not in {schema['enum']}")
-    if "const" in schema and value != schema["const"]:
-        out.append(f"{where}: {value!r} != {schema['const']!r}")
-    if "minimum" in schema and value is not None and value < schema["minimum"]:
-        out.append(f"{where}: {value!r} < {schema['minimum']}")
-    if "maximum" in schema and value is not None and value > schema["maximum"]:
-        out.append(f"{where}: {value!r} > {schema['maximum']}")
-    if "oneOf" in schema:
-        n = sum(not _errors(value, s, where) for s in schema["oneOf"])
-        if n != 1:
-            out.append(f"{where}: {value!r} matches {n} of oneOf")
-    if isinstance(value, dict):
-        out += [f"{where}: missing {k!r}" for k in schema.get("required", ())
-                if k not in value]
-        props = schema.get("properties", {})
-        for k, v in value.items():
-            sub = props.get(k, schema.get("additionalProperties", True))
-            if sub is False:
-                out.append(f"{where}: unexpected {k!r}")
-            elif isinstance(sub, dict):
-                out += _errors(v, sub, f"{where}.{k}")
-    if isinstance(value, list):
-        if not schema.get("minItems", 0) <= len(value) <= schema.get("maxItems", math.inf):
-            out.append(f"{where}: {len(value)} items")
-        for i, v in enumerate(value):
-            out += _errors(v, schema.get("items", {}), f"{where}[{i}]")
-    return out
-
-
-def _validate(msg, schema) -> list[str]:
-    if jsonschema is not None:
-        v = jsonschema.Draft202012Validator(schema)
-        return [e.message for e in v.iter_errors(msg)]
-    return _errors(msg, schema)
-
-
-def _keywords(schema: dict) -> set[str]:
-    out = set(schema)
-    for k in ("properties",):
-        for sub in schema.get(k, {}).values():
-            out |= _keywords(sub)
-    for k in ("items", "additionalProperties"):
-        if isinstance(schema.get(k), dict):
-            out |= _keywords(schema[k])
-    for sub in schema.get("oneOf", ()):
-        out |= _keywords(sub)
-    return out
-
-
 def test_checker_knows_every_keyword_the_schemas_use():
     for topic in TOPICS.values():
-        assert _keywords(topic.schema) <= CHECKED | ANNOTATIONS, topic.name
+        assert schema_keywords(topic.schema) <= CHECKED | ANNOTATIONS, topic.name
         assert all("description" in p for p in topic.schema["properties"].values()), topic.name
-
-
-def _foxglove_rejects(schema: dict, where: str = "") -> list[str]:
-    """What Foxglove's JSON-schema reader (parseJsonSchema.ts in Foxglove's mcap-support,
-    which turns a jsonschema channel into message-path datatypes) throws on, ported rule
-    by rule: a schema it throws on leaves the channel unreadable in Foxglove."""
-    if schema.get("type") != "object" or not isinstance(schema.get("properties"), dict):
-        return [f"{where or '$'}: Foxglove needs type object with properties"]
-    out = []
-    for name, field in schema["properties"].items():
-        path = f"{where}.{name}"
-        if isinstance(field.get("oneOf"), list):
-            if not all(isinstance(a.get("const"), int | float) for a in field["oneOf"]):
-                out.append(f"{path}: oneOf alternatives must be numeric consts")
-            continue
-        t = field.get("type")
-        if t == "object":
-            out += _foxglove_rejects(field, path)
-        elif t == "array":
-            item = field.get("items", {})
-            if item.get("type") == "object":
-                out += _foxglove_rejects(item, path)
-            elif item.get("type") not in ("boolean", "string", "number", "integer"):
-                out.append(f"{path}: array item type {item.get('type')!r}")
-            elif item.get("contentEncoding") is not None:
-                out.append(f"{path}: array item contentEncoding")
-        elif t not in ("boolean", "string", "number", "integer"):
-            out.append(f"{path}: type {t!r}")
-        elif t == "string" and field.get("contentEncoding") not in (None, "base64"):
-            out.append(f"{path}: contentEncoding {field['contentEncoding']!r}")
-    return out
 
 
 def test_foxglove_can_read_every_schema():
     for topic in TOPICS.values():
-        assert not _foxglove_rejects(topic.schema), topic.name
+        assert not foxglove_rejects(topic.schema), topic.name
     # the port rejects what Foxglove rejects (so the check above can fail)
-    assert _foxglove_rejects({"type": "object", "properties": {
+    assert foxglove_rejects({"type": "object", "properties": {
         "x": {"type": ["number", "null"]}, "y": {"type": "null"}, "z": {"type": "object"},
-        "w": {"type": "array", "items": {}}}}) and len(_foxglove_rejects({
+        "w": {"type": "array", "items": {}}}}) and len(foxglove_rejects({
             "type": "object", "properties": {"x": {"type": ["number", "null"]},
                                              "z": {"type": "object"}}})) == 2
 
@@ -371,7 +270,7 @@ def test_every_message_validates_against_its_channel_schema(run):
     with open(run["path"], "rb") as f:
         n = 0
         for schema, channel, msg in make_reader(f).iter_messages():
-            errors = _validate(json.loads(msg.data), json.loads(schema.data))
+            errors = validate(json.loads(msg.data), json.loads(schema.data))
             assert not errors, (channel.topic, errors)
             n += 1
     assert n == len(run["written"])
@@ -391,12 +290,12 @@ def test_every_message_validates_against_its_channel_schema(run):
 ])
 def test_the_schemas_reject_what_they_must(run, topic, change):
     good = next(m for t, _, m, _ in run["written"] if t == topic)
-    assert not _validate(good, TOPICS[topic].schema)
-    assert _validate({**good, **change}, TOPICS[topic].schema)
+    assert not validate(good, TOPICS[topic].schema)
+    assert validate({**good, **change}, TOPICS[topic].schema)
     required = TOPICS[topic].schema.get("required") or ["timestamp"]
     missing = {k: v for k, v in good.items() if k != required[-1]}
     if topic != "/events":  # foxglove.Log requires nothing
-        assert _validate(missing, TOPICS[topic].schema)
+        assert validate(missing, TOPICS[topic].schema)
 
 
 # --- crashes ------------------------------------------------------------------------------
@@ -563,34 +462,8 @@ def test_an_exception_still_finishes_the_file_and_says_why(tmp_path):
 
 # --- a second implementation: @mcap/core --------------------------------------------------
 
-def _mcap_js() -> Path:
-    """tools/mcap-js with its node_modules (installed once, then reused), or a skip that
-    says why the Node reader cannot run here."""
-    node, npm = shutil.which("node"), shutil.which("npm")
-    if node is None or npm is None:
-        pytest.skip(f"cross-check with @mcap/core needs node and npm on PATH "
-                    f"(node={node}, npm={npm})")
-    if not all((MCAP_JS / "node_modules" / p / "package.json").exists()
-               for p in ("@mcap/core", "fzstd")):
-        try:
-            r = subprocess.run([npm, "install", "--no-audit", "--no-fund"], cwd=MCAP_JS,
-                               capture_output=True, text=True, timeout=120)
-        except subprocess.TimeoutExpired:
-            pytest.skip("npm install in tools/mcap-js timed out after 120 s")
-        if r.returncode != 0:
-            pytest.skip(f"npm install in tools/mcap-js failed: {r.stderr.strip()[-500:]}")
-    return MCAP_JS
-
-
-def _node_counts(path: Path) -> dict:
-    r = subprocess.run(["node", str(_mcap_js() / "count.js"), str(path)],
-                       capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
-    return json.loads(r.stdout)
-
-
 def test_mcap_core_in_node_reads_what_python_reads(run, tmp_path):
-    out = _node_counts(run["path"])
+    out = node_counts(run["path"])
     counts = Counter(t for t, *_ in run["written"])
     for how in ("indexed", "stream"):
         seen = out[how]
@@ -609,7 +482,7 @@ def test_mcap_core_in_node_reads_what_python_reads(run, tmp_path):
     # A crashed run: no index for either, and the linear read agrees with read_log.
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(run["path"].read_bytes()[: run["path"].stat().st_size * 3 // 5])
-    out = _node_counts(cut)
+    out = node_counts(cut)
     assert out["indexed"].get("error")
     assert out["stream"]["done"] is False and out["stream"]["error"] is None
     python = {c.topic: c.message_count for c in read_log(cut).channels if c.message_count}
