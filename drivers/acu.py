@@ -79,9 +79,11 @@ class AcuFeedbackTimeout(LinkTimeout):
     link = "ACU feedback"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class AcuState:
-    """The latest feedback. Values of a message never received are NaN (status: 0)."""
+    """The latest feedback. Values of a message never received are NaN (status: 0).
+    Not frozen: made every tick, and a frozen dataclass costs ~3 us to make; never
+    changed once made."""
 
     t: float  # reception of the latest ACU_MOTION on the driver's clock [s]
     position_m: float  # rod position x_a [m], 0 = retracted

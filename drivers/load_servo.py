@@ -87,8 +87,11 @@ class LoadIoTimeout(LinkTimeout):
     link = "load-servo I/O"
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class LoadSample:
+    """The load servo's inputs, calibrated. Not frozen: made every tick, and a frozen
+    dataclass costs ~3 us to make; never changed once made."""
+
     t: float  # reception of the latest IO_AI on the driver's clock [s]
     force_n: float  # load-cell force [N], + tensile on the EMA rod
     position_m: float  # LVDT position [m] on the EMA's axis
@@ -102,7 +105,7 @@ class LoadSample:
     estop_open: bool | None = None
 
 
-@dataclass
+@dataclass(slots=True)
 class AiReading:
     """What a backend hands up: module units, reception time on the driver's clock."""
 

@@ -36,8 +36,11 @@ class SimClock(Protocol):
         """Call ``hook(t)`` after every tick of the world has been integrated."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SupplyReadback:
+    """The supply's output as its terminals show it. Not frozen: made every
+    tick, and a frozen dataclass costs ~3 us to make; never changed once made."""
+
     v_out: float  # output voltage at the supply's own terminals at the end of the last
     # tick [V] (the ACU's bus, less any source resistance drop)
     i_out: float  # output current averaged over the last tick [A], + sourced
@@ -73,9 +76,11 @@ DRIVE_GROUNDED = 1
 DRIVE_CDM = 2
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class AcuFeedback:
-    """What the ACU measures and can report, sampled at the end of the last tick."""
+    """What the ACU measures and can report, sampled at the end of the last tick.
+    Not frozen: made every tick, and a frozen dataclass costs ~3 us to make; never
+    changed once made."""
 
     t_s: float
     position_m: float  # rod position x_a, 0 = retracted

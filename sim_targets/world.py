@@ -58,7 +58,7 @@ class SimWorld:
         x[L.S_YCY] = self.plant.position
         self._lock = threading.RLock()
         self._hooks: list[Callable[[float], None]] = []
-        self._last = self._rest_row()
+        self._set_last(self._rest_row())
         self._history: list[np.ndarray] | None = [] if keep_history else None
         # Zero steps: loads (or compiles) the kernel now, not inside the first bench tick,
         # where ~0.1-3 s would be a string of overruns in a real-time run.
@@ -68,7 +68,15 @@ class SimWorld:
     @property
     def t(self) -> float:
         """Simulated time [s]."""
-        return self.plant.t
+        return self._t
+
+    def _set_last(self, row: np.ndarray) -> None:
+        """The tick's record row, as the array and as Python floats: every port reads the
+        floats (a ``tolist`` once per tick, not a numpy scalar and a ``float()`` per read,
+        some 30 reads a tick). Also the simulated time, read ~10 times a tick."""
+        self._last = row
+        self._row = row.tolist()
+        self._t = self.plant.t
 
     def add_tick_hook(self, hook: Callable[[float], None]) -> None:
         self._hooks.append(hook)
@@ -78,10 +86,10 @@ class SimWorld:
         for _ in range(n):
             with self._lock:
                 rows = self.plant.advance(self.tick_s)
-                self._last = rows[-1].copy()
+                self._set_last(rows[-1].copy())
                 if self._history is not None:
                     self._history.append(self._last)
-            t = self.t
+            t = self._t
             for hook in self._hooks:
                 hook(t)
 
@@ -98,7 +106,7 @@ class SimWorld:
     def last(self) -> dict[str, float]:
         """The last tick's record row by name."""
         with self._lock:
-            return {name: float(self._last[i]) for i, name in enumerate(L.REC_NAMES)}
+            return dict(zip(L.REC_NAMES, self._row, strict=True))
 
     def _rest_row(self) -> np.ndarray:
         row = np.zeros(L.N_REC)
@@ -120,9 +128,8 @@ class SimWorld:
 
     def readback(self) -> ports.SupplyReadback:
         with self._lock:
-            r = self._last
-            return ports.SupplyReadback(float(r[L.R_VSUP]), float(r[L.R_ISUP]),
-                                        _REG[float(r[L.R_REG])])
+            r = self._row
+            return ports.SupplyReadback(r[L.R_VSUP], r[L.R_ISUP], _REG[r[L.R_REG]])
 
     # --- AcuPort ------------------------------------------------------------------------
     def command(self, cmd: int, speed_limit_rpm: float = 0.0) -> None:
@@ -138,15 +145,13 @@ class SimWorld:
         not the plant's true shaft angle and speed; its bus voltage (at its own DC link,
         behind any source resistance) and DC current as means over the tick."""
         with self._lock:
-            r = self._last
+            r = self._row
             return ports.AcuFeedback(
-                t_s=float(r[L.R_T]), position_m=float(r[L.R_XACU_MM]) * 1e-3,
-                speed_rpm=float(r[L.R_WMEAS_RPM]),
-                phase_current_a=(float(r[L.R_IA]), float(r[L.R_IB]), float(r[L.R_IC])),
-                phase_current_arms=float(r[L.R_IRMS]), vdc_v=float(r[L.R_VDC_AVG]),
-                idc_a=float(r[L.R_IDC]), v_dem_v=float(r[L.R_VDEM]),
-                speed_demand_rpm=float(r[L.R_WDEM_RPM]), drive_mode=int(r[L.R_DRIVE]),
-                acu_mode=int(r[L.R_ACU]))
+                t_s=r[L.R_T], position_m=r[L.R_XACU_MM] * 1e-3, speed_rpm=r[L.R_WMEAS_RPM],
+                phase_current_a=(r[L.R_IA], r[L.R_IB], r[L.R_IC]),
+                phase_current_arms=r[L.R_IRMS], vdc_v=r[L.R_VDC_AVG], idc_a=r[L.R_IDC],
+                v_dem_v=r[L.R_VDEM], speed_demand_rpm=r[L.R_WDEM_RPM],
+                drive_mode=int(r[L.R_DRIVE]), acu_mode=int(r[L.R_ACU]))
 
     # --- LoadServoPort ------------------------------------------------------------------
     def set_valve(self, cmd: float) -> None:
@@ -165,17 +170,18 @@ class SimWorld:
         sinc filter does), which also keeps the ~1 kHz piston-on-load-cell mode from
         aliasing into the 1 kHz samples."""
         with self._lock:
-            return float(self._last[L.R_FAVG])
+            return self._row[L.R_FAVG]
 
     def lvdt(self) -> float:
         with self._lock:
-            return float(self._last[L.R_YCY_MM]) * 1e-3
+            return self._row[L.R_YCY_MM] * 1e-3
 
     def chamber_pressures(self) -> tuple[float, float]:
         """The load cylinder's chamber pressures A and B at the end of the last tick [Pa]:
         what the servo's two pressure transducers read."""
         with self._lock:
-            return float(self._last[L.R_P1]), float(self._last[L.R_P2])
+            r = self._row
+            return r[L.R_P1], r[L.R_P2]
 
     # --- accounts -----------------------------------------------------------------------
     def energy(self) -> dict[str, float]:

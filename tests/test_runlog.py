@@ -26,7 +26,9 @@ from log_checks import (
 from mcap.reader import make_reader
 from mcap.records import Channel, Message
 from mcap.stream_reader import StreamReader
+from mcap.writer import Writer
 
+from hil.logs import writer as writer_module
 from hil.logs.integrity import LogError
 from hil.logs.reader import iter_messages, read_attachments, read_log
 from hil.logs.schemas import FORMAT_VERSION, TOPICS
@@ -165,6 +167,22 @@ def _key(topic: str, log_time: int, msg: dict) -> tuple:
 
 def _sorted(messages) -> list[tuple]:
     return sorted(messages, key=lambda k: k[:2])
+
+
+def test_the_fast_message_path_writes_mcaps_own_bytes(run, tmp_path, monkeypatch):
+    """RunLog's add_message fast path (hil.logs.writer._ChunkWriter) against mcap's own
+    Writer.add_message: the same synthetic run (chunks closed by size and by run time, a
+    message logged late) gives the same file byte for byte."""
+    params = tmp_path / "params.toml"
+    params.write_bytes(b"[motor]\nke = 0.0123\n")
+    os.utime(params, ns=(EPOCH_NS, EPOCH_NS))  # the attachment's create time is its mtime
+    fast, stock = tmp_path / "fast.mcap", tmp_path / "stock.mcap"
+    _write_run(fast, params)
+    with RunLog(tmp_path / "probe.mcap", start_epoch_ns=EPOCH_NS, metadata=METADATA) as log:
+        assert log._writer.fast, "the fast path is off: mcap's private writer state moved"
+    monkeypatch.setattr(writer_module._ChunkWriter, "add_message", Writer.add_message)
+    _write_run(stock, params)
+    assert fast.read_bytes() == stock.read_bytes()
 
 
 # --- the mcap Python readers --------------------------------------------------------------

@@ -15,6 +15,7 @@ command is saturated in the direction of the error.
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,6 +109,10 @@ class ForceDemand:
     def __init__(self, x_m: np.ndarray, f1g_n: np.ndarray):
         self.x = np.asarray(x_m, dtype=float)
         self.f1g = np.asarray(f1g_n, dtype=float)
+        if not (self.x.ndim == 1 and self.x.shape == self.f1g.shape and len(self.x) >= 2
+                and np.all(np.diff(self.x) > 0.0)):
+            raise ValueError("F_1g(x_a) needs >= 2 points at increasing rod positions")
+        self._xs, self._fs = self.x.tolist(), self.f1g.tolist()  # for the per-tick lookup
 
     @classmethod
     def from_params(cls, prm) -> ForceDemand:
@@ -115,7 +120,23 @@ class ForceDemand:
         return cls(s["x"], s["f1g"])
 
     def __call__(self, nz: float, x_a: float) -> float:
-        return nz * float(np.interp(x_a, self.x, self.f1g))
+        return nz * self.f1g_at(x_a)
+
+    def f1g_at(self, x_a: float) -> float:
+        """``F_1g`` at rod position ``x_a`` [m], as ``np.interp(x_a, x, f1g)`` gives it, bit
+        for bit (its expressions, in its order; ends held beyond the stroke), for a
+        scalar in ~1/5 of its time: once per bench tick."""
+        xs, fs = self._xs, self._fs
+        if not x_a < xs[-1]:  # at or beyond the extended end (NaN: NaN, as np.interp)
+            return fs[-1] if x_a >= xs[-1] else x_a
+        j = bisect_right(xs, x_a) - 1
+        if j < 0:
+            return fs[0]
+        x0 = xs[j]
+        if x0 == x_a:
+            return fs[j]
+        slope = (fs[j + 1] - fs[j]) / (xs[j + 1] - x0)
+        return slope * (x_a - x0) + fs[j]
 
     @property
     def stroke(self) -> float:

@@ -46,9 +46,11 @@ class InterlockConfigError(ValueError):
     """A plan's interlock refinement would loosen the bench's (names file and key)."""
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Reading:
-    """What one tick read, as the interlocks see it (SI units unless named)."""
+    """What one tick read, as the interlocks see it (SI units unless named).
+    Not frozen: made every tick, and a frozen dataclass costs ~3 us to make; never
+    changed once made."""
 
     t_s: float  # run time [s]
     force_n: float  # load cell [N]

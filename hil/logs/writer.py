@@ -25,12 +25,15 @@ import contextlib
 import json
 import math
 import os
+import struct
 import time
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
 import orjson
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from hil import __version__
@@ -51,6 +54,73 @@ CHUNK_SIZE_BYTES = 32 * 1024
 # t_s (0.1 + 0.2 > 0.3) never pushes a message at exactly flush_period_s out of the bound.
 _T_SLACK_S = 1e-9
 
+
+# A Message record's head: opcode, record length, channel id, sequence, log and publish
+# time (the MCAP spec's field order; mcap's Message.write packs the same fields one call each).
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_MESSAGE_FIXED = _MESSAGE_HEAD.size - 9  # record bytes before the data (after opcode, length)
+
+
+class _ChunkWriter(Writer):
+    """mcap's :class:`~mcap.writer.Writer` with a cheaper ``add_message`` for chunked files.
+
+    Why: the stock path builds a ``Message`` dataclass, then packs its five fields with five
+    ``struct.pack`` calls, a seek back to patch the record length, and updates two sets of
+    statistics through method calls: ~8 us of Python per message, three messages per
+    1 ms bench tick. This one packs the record head in one call and updates the *same*
+    statistics, chunk builder and message index as mcap does, in mcap's own objects, so
+    the file is the stock writer's byte for byte (``tests/test_runlog.py`` writes one run
+    both ways and compares the bytes). Everything else (chunks, zstd, indexes, summary)
+    is mcap's own code.
+
+    It reaches mcap's private writer state (``_Writer__statistics``,
+    ``_Writer__chunk_builder``); if a future mcap renames it, ``fast`` is False and every
+    message takes mcap's own ``add_message`` unchanged.
+    """
+
+    def __init__(self, *args, chunk_size: int, **kwargs):
+        super().__init__(*args, chunk_size=chunk_size, **kwargs)
+        self._stats = getattr(self, "_Writer__statistics", None)
+        self._chunk = getattr(self, "_Writer__chunk_builder", None)
+        self._chunk_limit = chunk_size
+        records = getattr(self._chunk, "record_writer", None)
+        self.fast = (self._stats is not None and self._chunk is not None
+                     and hasattr(records, "_buffer")
+                     and hasattr(self, "_Writer__maybe_finalize_chunk"))
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        if not self.fast:
+            return super().add_message(channel_id, log_time, data, publish_time, sequence)
+        st = self._stats  # Writer.add_message's statistics
+        if st.message_count == 0:
+            st.message_start_time = log_time
+        elif log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        cb = self._chunk  # ChunkBuilder.add_message's
+        if cb.num_messages == 0:
+            cb.message_start_time = log_time
+        elif log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
+                                                                  records=[])
+        buf = cb.record_writer._buffer  # the chunk's records (a BytesIO), read at its end
+        index.records.append((log_time, buf.tell()))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_HEAD.pack(_OP_MESSAGE, _MESSAGE_FIXED + len(data), channel_id,
+                                     sequence, log_time, publish_time))
+        buf.write(data)
+        if buf.tell() > self._chunk_limit:
+            self._Writer__maybe_finalize_chunk()
 
 
 # --- writing ------------------------------------------------------------------------------
@@ -139,8 +209,9 @@ class RunLog:
         try:
             # Data CRCs on: the DataEnd record's CRC is the only one MCAP has over the
             # metadata (hil.logs.integrity checks it); it costs one crc32 per flush.
-            self._writer = Writer(self._file, chunk_size=CHUNK_SIZE_BYTES,
-                                  compression=CompressionType.ZSTD, enable_data_crcs=True)
+            self._writer = _ChunkWriter(self._file, chunk_size=CHUNK_SIZE_BYTES,
+                                        compression=CompressionType.ZSTD,
+                                        enable_data_crcs=True)
             self._writer.start(profile=profile, library=LIBRARY)
             self._channels: dict[str, int] = {}
             for topic in topics.values():
