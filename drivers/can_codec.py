@@ -69,6 +69,7 @@ class FrameCodec:
             self._encode_raw = namespace["encode_raw"]
             self._decode_scaled = namespace["decode_scaled"]
             self._decode_raw = namespace["decode_raw"]
+            self._encode_saturated = namespace["encode_saturated"]
 
     def encode(self, values: dict[str, float], scaling: bool = True) -> bytes:
         """The frame's data for ``values`` (physical, or raw with ``scaling=False``), as
@@ -92,6 +93,11 @@ class FrameCodec:
     def encode_saturated(self, values: dict[str, float]) -> bytes:
         """Encode physical values, each clipped to its signal's DBC range first: what a
         device does with a measurement beyond its frame's range."""
+        if self.compiled:
+            try:
+                return self._encode_saturated(values)
+            except TypeError:  # a choice name: clip (it raises as before) or cantools
+                pass
         clipped = {}
         for name, lo, hi in self._ranges:
             v = values[name]
@@ -109,8 +115,8 @@ def _generate(msg: Message) -> tuple[str, dict]:
     ns: dict = {"DecodeError": DecodeError, "EncodeError": EncodeError,
                 "from_bytes": int.from_bytes}
     n = msg.length
-    enc_scaled, enc_raw, dec_scaled, dec_raw, packs, out_scaled, out_raw = ([] for _ in
-                                                                            range(7))
+    enc_scaled, enc_raw, enc_sat, dec_scaled, dec_raw, packs, out_scaled, out_raw = (
+        [] for _ in range(8))
     for k, s in enumerate(msg.signals):
         conv, name = s.conversion, repr(s.name)
         mask = (1 << s.length) - 1
@@ -128,6 +134,15 @@ def _generate(msg: Message) -> tuple[str, dict]:
             to_raw = f"TO_RAW{k}(values[{name}])"
         check = f"    if not {lo} <= r{k} <= {hi}: raise EncodeError(E{k}.format(r{k}))"
         enc_scaled += [f"    r{k} = {to_raw}", check]
+        # Saturated: the value clipped to the signal's DBC range, then as encode_scaled.
+        enc_sat.append(f"    v{k} = values[{name}]")
+        if s.minimum is not None:
+            ns[f"LO{k}"] = s.minimum
+            enc_sat.append(f"    if v{k} < LO{k}: v{k} = LO{k}")
+        if s.maximum is not None:
+            ns[f"HI{k}"] = s.maximum
+            enc_sat.append(f"    if v{k} > HI{k}: v{k} = HI{k}")
+        enc_sat += [f"    r{k} = {to_raw.replace(f'values[{name}]', f'v{k}')}", check]
         enc_raw += [f"    r{k} = round(values[{name}])", check]
         packs.append(f"((r{k} & {mask}) << {s.start})" if s.start else f"(r{k} & {mask})")
         # Decode: the field, sign-extended, then cantools' raw_to_scaled.
@@ -152,8 +167,8 @@ def _generate(msg: Message) -> tuple[str, dict]:
         # each field's range as it packs.
         ns["LAYOUT"] = struct.Struct(layout)
         ns["EFIT"] = f"{msg.name}: a raw value does not fit its field"
-        enc_scaled = [line for line in enc_scaled if not line.startswith("    if not")]
-        enc_raw = [line for line in enc_raw if not line.startswith("    if not")]
+        enc_scaled, enc_raw, enc_sat = ([line for line in lines if not line.startswith(
+            "    if not")] for lines in (enc_scaled, enc_raw, enc_sat))
         pack = ["    try:", f"        return LAYOUT.pack({raws})", "    except StructError:",
                 "        raise EncodeError(EFIT) from None"]
         ns["StructError"] = struct.error
@@ -173,6 +188,7 @@ def _generate(msg: Message) -> tuple[str, dict]:
                 "    p = from_bytes(data, 'little')"]
     lines = (["def encode_scaled(values):", *enc_scaled, *pack, "",
               "def encode_raw(values):", *enc_raw, *pack, "",
+              "def encode_saturated(values):", *enc_sat, *pack, "",
               "def decode_scaled(data):", *head, *dec_scaled,
               f"    return {{{', '.join(out_scaled)}}}", "",
               "def decode_raw(data):", *head, *dec_raw,

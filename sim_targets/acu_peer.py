@@ -78,11 +78,12 @@ class SimAcu:
 
         self._cmd = db.get_message_by_name("BENCH_ACU_CMD")
         self._hb = db.get_message_by_name("BENCH_HEARTBEAT")
-        self._status = db.get_message_by_name("ACU_STATUS")
         self._rx_codecs = {m.frame_id: FrameCodec(m) for m in (self._cmd, self._hb)}
-        self._tx = [(FrameCodec(m), Cyclic(cycle_s(m))) for m in (
-            db.get_message_by_name("ACU_MOTION"), db.get_message_by_name("ACU_CURRENTS"),
-            db.get_message_by_name("ACU_POWER"), self._status)]
+        # (codec, schedule, the frame's values from the feedback) per transmitted frame
+        self._tx = [(FrameCodec(m), Cyclic(cycle_s(m)), values) for m, values in (
+            (db.get_message_by_name(name), values) for name, values in (
+                ("ACU_MOTION", self._motion), ("ACU_CURRENTS", self._currents),
+                ("ACU_POWER", self._power), ("ACU_STATUS", self._status_values)))]
 
         self._last_hb_t = port.t
         self.heartbeat_fault = False
@@ -106,19 +107,17 @@ class SimAcu:
             self._receive(frame, t)
         if (not self.heartbeat_fault and self._heartbeat_stale(t) and fb.acu_mode in _MOVING):
             self._trip()
-        self._overcurrent |= max(abs(i) for i in fb.phase_current_a) > self.overcurrent_a
+        i_a, i_b, i_c = fb.phase_current_a
+        self._overcurrent |= max(abs(i_a), abs(i_b), abs(i_c)) > self.overcurrent_a
         self._undervoltage |= fb.vdc_v < self.undervoltage_v
         acc = self._power_sum
         acc[0] += fb.idc_a
         acc[1] += fb.vdc_v
         acc[2] += 1
-        for msg, cyc in self._tx:
+        for codec, cyc, values in self._tx:
             if cyc.due(t) and not self.silent:
-                self._bus.send(can.Message(arbitration_id=msg.frame_id, is_extended_id=False,
-                                           data=msg.encode_saturated(self._values(msg, fb))))
-                if msg.message is self._status:
-                    self._status_counter = (self._status_counter + 1) % 16
-                    self._overcurrent = self._undervoltage = False
+                self._bus.send(can.Message(arbitration_id=codec.frame_id, is_extended_id=False,
+                                           data=codec.encode_saturated(values(fb))))
 
     def close(self) -> None:
         """Leave the bus. Later ticks do nothing: a port cannot remove a tick hook."""
@@ -169,19 +168,27 @@ class SimAcu:
             self.rx_sequence_errors += 1
         self._rx_counter[msg.frame_id] = counter
 
-    def _values(self, msg: FrameCodec, fb: AcuFeedback) -> dict[str, float]:
-        if msg.name == "ACU_MOTION":
-            return {"rod_position": fb.position_m * 1e3, "motor_speed": fb.speed_rpm,
-                    "acu_mode": fb.acu_mode, "drive_mode": fb.drive_mode}
-        if msg.name == "ACU_CURRENTS":
-            i_a, i_b, i_c = fb.phase_current_a
-            return {"i_a": i_a, "i_b": i_b, "i_c": i_c, "i_rms": fb.phase_current_arms}
-        if msg.name == "ACU_POWER":
-            idc, vdc, n = self._power_sum
-            self._power_sum = [0.0, 0.0, 0]
-            return {"vdc": vdc / n, "idc": idc / n, "v_dem": fb.v_dem_v,
-                    "speed_demand": fb.speed_demand_rpm}
-        return {
+    # --- the transmitted frames' values ----------------------------------------------
+
+    @staticmethod
+    def _motion(fb: AcuFeedback) -> dict[str, float]:
+        return {"rod_position": fb.position_m * 1e3, "motor_speed": fb.speed_rpm,
+                "acu_mode": fb.acu_mode, "drive_mode": fb.drive_mode}
+
+    @staticmethod
+    def _currents(fb: AcuFeedback) -> dict[str, float]:
+        i_a, i_b, i_c = fb.phase_current_a
+        return {"i_a": i_a, "i_b": i_b, "i_c": i_c, "i_rms": fb.phase_current_arms}
+
+    def _power(self, fb: AcuFeedback) -> dict[str, float]:
+        idc, vdc, n = self._power_sum
+        self._power_sum = [0.0, 0.0, 0]
+        return {"vdc": vdc / n, "idc": idc / n, "v_dem": fb.v_dem_v,
+                "speed_demand": fb.speed_demand_rpm}
+
+    def _status_values(self, fb: AcuFeedback) -> dict[str, float]:
+        """ACU_STATUS: the flags latched since the last one, which this frame clears."""
+        values = {
             "brake_engaged": fb.acu_mode in _BRAKED,
             "end_of_stroke": fb.acu_mode in _AT_END,
             "moving": fb.acu_mode in _MOVING,
@@ -190,3 +197,6 @@ class SimAcu:
             "fault_undervoltage": self._undervoltage,
             "counter": self._status_counter,
         }
+        self._status_counter = (self._status_counter + 1) % 16
+        self._overcurrent = self._undervoltage = False
+        return values

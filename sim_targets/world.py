@@ -85,8 +85,7 @@ class SimWorld:
         """Integrate ``n`` bench ticks; after each, run the hooks (the sim targets)."""
         for _ in range(n):
             with self._lock:
-                rows = self.plant.advance(self.tick_s)
-                self._set_last(rows[-1].copy())
+                self._set_last(self.plant.advance_last(self.tick_s))
                 if self._history is not None:
                     self._history.append(self._last)
             t = self._t

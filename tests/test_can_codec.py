@@ -69,6 +69,21 @@ def test_saturated_encode_matches_and_clips():
         "i_a": 327.67, "i_b": -327.68, "i_c": 1.23, "i_rms": 0.0}
 
 
+@pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: m.name)
+def test_saturated_encode_is_cantools_on_clipped_values(msg):
+    """The compiled saturated encoder against cantools on the clipped values, with values
+    far beyond each signal's range (both sides) as often as inside it."""
+    rng = random.Random(msg.frame_id + 2)
+    codec = FrameCodec(msg)
+    for _ in range(300):
+        values = _random_values(msg, rng, True)
+        for s in msg.signals:
+            if rng.random() < 0.5:
+                span = (s.maximum or 0) - (s.minimum or 0) or 1.0
+                values[s.name] += rng.choice((-3, 3)) * span
+        assert codec.encode_saturated(values) == encode_saturated(msg, values), values
+
+
 def test_refusals():
     msg = load_dbc("acu.dbc").get_message_by_name("ACU_MOTION")
     codec = FrameCodec(msg)

@@ -51,3 +51,15 @@ def test_world_ports_read_the_tick_row():
     assert w.chamber_pressures() == (row[L.R_P1], row[L.R_P2])
     assert w.t == float(w.plant.x[L.S_T]) == pytest.approx(0.05)
     assert w.last() == {n: float(row[i]) for i, n in enumerate(L.REC_NAMES)}
+
+
+def test_plant_advance_last_is_advance_s_last_row():
+    from sim_targets.ema import Plant
+
+    a, b = Plant(load()), Plant(load())
+    for plant in (a, b):
+        plant.set_inputs(vdc=28.0, nz=1.0, cmd=L.CMD_DOWN)
+    for _ in range(30):
+        last = b.advance_last(1e-3)
+        assert np.array_equal(a.advance(1e-3)[-1], last)
+    assert np.array_equal(a.x, b.x) and a.t == b.t > 0.029

@@ -298,7 +298,8 @@ class InterlockSet:
                     self.record(r.t_s, a, a.unavailable)
                 continue
             if msg is None:
-                a.since, a.latched = None, False
+                if a.since is not None or a.latched:  # an excursion just ended
+                    a.since, a.latched = None, False
                 continue
             if a.since is None:
                 a.since = r.t_s

@@ -47,6 +47,12 @@ SUPPLY_TIMEOUT_S = 5.0  # for the supply to reach CV at its setpoint [s]
 CV_TOLERANCE = 0.01  # |VOUT - VSET| / VSET that counts as settled
 
 
+# The modes' names as the log spells them (an enum's .name is a property lookup, twice a
+# tick). One table per enum: IntEnum members of equal value are equal keys.
+_DRIVE_NAMES = {m: m.name for m in DriveMode}
+_ACU_NAMES = {m: m.name for m in AcuMode}
+
+
 class RunAborted(RuntimeError):
     """The operator stopped the run (Ctrl-C, SIGTERM) or a phase could not finish."""
 
@@ -293,7 +299,8 @@ class BenchSession:
         if new_supply:
             self._supply = sample
             self._last_supply_t = sample.t_monotonic
-        t = self.t
+        now = b.clock()
+        t = now - self.t0  # self.t, read once
         x_a = ls.position_m  # the bench's own LVDT
         f_dem = self.load_scale * self.demand(self.nz, x_a) if self.loaded else 0.0
         if not self.interlocks.paused:
@@ -301,7 +308,7 @@ class BenchSession:
             self.interlocks.check(b, Reading(
                 t, ls.force_n, f_dem if self.loaded else None, x_a, fb.position_m,
                 fb.speed_rpm, fb.phase_current_arms, fb.idc_a, fb.status, sup,
-                b.clock() - sup.t_monotonic if sup is not None else math.inf, ls.status,
+                now - sup.t_monotonic if sup is not None else math.inf, ls.status,
                 ls.pressures_pa, ls.estop_open, timing.lateness_us, self._moving))
         while self._onsets and t >= self._onsets[0].at_s - 1e-9:
             self.log.event(t, 3, f"fault inserted (simulation): {self._onsets.pop(0).text()}")
@@ -323,8 +330,9 @@ class BenchSession:
         log.write("/ema/state", t, {
             "t_s": t, "position_mm": fb.position_m * 1e3, "speed_rpm": fb.speed_rpm,
             "phase_current_a": list(fb.phase_current_a),
-            "phase_current_arms": fb.phase_current_arms, "drive_mode": fb.drive_mode.name,
-            "acu_mode": fb.acu_mode.name, "v_dem_v": fb.v_dem_v,
+            "phase_current_arms": fb.phase_current_arms,
+            "drive_mode": _DRIVE_NAMES[fb.drive_mode], "acu_mode": _ACU_NAMES[fb.acu_mode],
+            "v_dem_v": fb.v_dem_v,
             "speed_demand_rpm": fb.speed_demand_rpm, "vdc_v": fb.vdc_v, "idc_a": fb.idc_a})
         lf = {"t_s": t, "demand_n": f_dem, "actual_n": ls.force_n,
               "error_n": f_dem - ls.force_n, "valve_cmd": valve,

@@ -31,6 +31,7 @@ from hil.perf.scenario import shaped_run, sim_config, sim_session
 # Owners that a given run never uses simply record nothing.
 SECTIONS: tuple[tuple[str, str, str, str], ...] = (
     ("sim_targets.ema.simulate", "Plant", "advance", "plant kernel (numba)"),
+    ("sim_targets.ema.simulate", "Plant", "advance_last", "plant kernel (numba)"),
     ("sim_targets.world", "SimWorld", "tick", "world tick (hooks, record row)"),
     ("sim_targets.acu_peer", "SimAcu", "service", "ACU peer (sim target)"),
     ("sim_targets.load_io_peer", "SimLoadIo", "service", "I/O module peer (sim target)"),
@@ -56,6 +57,7 @@ SECTIONS: tuple[tuple[str, str, str, str], ...] = (
     ("hil.logs.writer", "", "encode_message", "run log: JSON"),
     ("hil.logs.writer", "RunLog", "write", "run log: MCAP records, chunks, zstd"),
     ("mcap.writer", "Writer", "add_message", "run log: MCAP records, chunks, zstd"),
+    ("hil.logs.writer", "_ChunkWriter", "add_message", "run log: MCAP records, chunks, zstd"),
     ("mcap.writer", "Writer", "flush", "run log: MCAP records, chunks, zstd"),
 )
 REST = "loop, session, the rest"

@@ -37,6 +37,7 @@ class Plant:
         self.rec_every = max(1, round(prm["simulation", "record_interval"] / self.h))
         self.x = np.zeros(L.N_STATE)
         self.u = np.zeros(L.N_INPUT)
+        self._last_buf: np.ndarray | None = None  # advance_last's record buffer
         self.x[L.S_TEND] = -1.0
         self.x[L.S_LC_KEY] = np.nan  # the kernel refreshes its load cache on the first step
         self.x[L.S_HSEC] = -1.0  # the ACU reads its Hall sensors on the first kernel call
@@ -86,6 +87,19 @@ class Plant:
         rows = advance(self.x, self.p, self.tab, self.u, n, rec, self.rec_every, 0,
                        self.fidelity == "averaged")
         return rec[:rows]
+
+    def advance_last(self, seconds: float) -> np.ndarray:
+        """``advance(seconds)[-1].copy()``, the bench world's call once per tick: the record
+        buffer is kept between calls of the same length instead of made each time."""
+        n = int(round(seconds / self.h))
+        buf = self._last_buf
+        if buf is None or buf.shape[0] != n // self.rec_every + 1:
+            buf = self._last_buf = np.empty((n // self.rec_every + 1, L.N_REC))
+        rows = advance(self.x, self.p, self.tab, self.u, n, buf, self.rec_every, 0,
+                       self.fidelity == "averaged")
+        if rows == 0:
+            raise ValueError(f"advance_last({seconds!r}): no record row in {n} steps")
+        return buf[rows - 1].copy()
 
     def energy(self) -> dict[str, float]:
         """Energy accounts since t = 0 [J] and the balance residual."""

@@ -56,6 +56,7 @@ STB_FAU, STB_PON, STB_RDY, STB_ERR = 0x01, 0x02, 0x10, 0x20
 # Autoranging: at the power boundary neither the CV nor the CC loop regulates, so the unit
 # reports OR (overrange/unregulated); the same for a load pushing the output above VSET.
 _REGULATION_BITS = {REG_CV: CV, REG_CC: CC, REG_PL: OR, REG_UNREG: OR}
+_FOLD_STATE = {1: REG_CV, 2: REG_CC}  # FOLD 1 / 2: the regulation state that trips foldback
 
 _ALLOWED = re.compile(r"[A-Z0-9 .+\-?,\t]*")
 _COMMAND = re.compile(r"([A-Z]+)(\?)?\s*(.*)")
@@ -187,8 +188,8 @@ class Hp6032aModel:
             if rb.v_out > self.ov_level:
                 self._ov_tripped = True
             in_delay = t - self._t_changed < self._dly
-            fold_state = {1: REG_CV, 2: REG_CC}.get(self._fold)
-            if self._output_live() and not in_delay and rb.regulation == fold_state:
+            if (self._fold and not in_delay and rb.regulation == _FOLD_STATE.get(self._fold)
+                    and self._output_live()):
                 self._fold_tripped = True
             present = self._present(rb)
             self._asts |= present
@@ -196,7 +197,8 @@ class Hp6032aModel:
             if in_delay:
                 fault &= ~(CV | CC | OR)
             self._fault |= fault
-            self._sync_port()
+            if self._ov_tripped or self._fold_tripped:  # the only changes made here
+                self._sync_port()
 
     # --- the GPIB side (see sim_targets.supply.visa_backend) ------------------------------
 
