@@ -28,6 +28,7 @@ import os
 import struct
 import time
 from collections.abc import Callable, Iterable, Mapping
+from itertools import chain
 from pathlib import Path
 from typing import IO, Any
 
@@ -59,7 +60,20 @@ _T_SLACK_S = 1e-9
 # time (the MCAP spec's field order; mcap's Message.write packs the same fields one call each).
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _OP_MESSAGE = int(Opcode.MESSAGE)
+# A MessageIndex record's head: opcode, record length, channel id, entries' byte length.
+_INDEX_HEAD = struct.Struct("<BQHI")
+_OP_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)
 _MESSAGE_FIXED = _MESSAGE_HEAD.size - 9  # record bytes before the data (after opcode, length)
+
+
+class _PackedMessageIndex(MessageIndex):
+    """mcap's MessageIndex record, written with one ``struct.pack`` for all its entries
+    instead of two calls per message (the chunk's close, every ~30 ms of a bench run)."""
+
+    def write(self, stream) -> None:
+        n = len(self.records)
+        stream.write(_INDEX_HEAD.pack(_OP_MESSAGE_INDEX, 6 + 16 * n, self.channel_id, 16 * n))
+        stream.write(struct.pack(f"<{2 * n}Q", *chain.from_iterable(self.records)))
 
 
 class _ChunkWriter(Writer):
@@ -71,8 +85,9 @@ class _ChunkWriter(Writer):
     1 ms bench tick. This one packs the record head in one call and updates the *same*
     statistics, chunk builder and message index as mcap does, in mcap's own objects, so
     the file is the stock writer's byte for byte (``tests/test_runlog.py`` writes one run
-    both ways and compares the bytes). Everything else (chunks, zstd, indexes, summary)
-    is mcap's own code.
+    both ways and compares the bytes). The chunk's message indexes are
+    :class:`_PackedMessageIndex`, the same records packed in one call. Everything else
+    (chunks, zstd, the summary) is mcap's own code.
 
     It reaches mcap's private writer state (``_Writer__statistics``,
     ``_Writer__chunk_builder``); if a future mcap renames it, ``fast`` is False and every
@@ -111,8 +126,8 @@ class _ChunkWriter(Writer):
             cb.message_end_time = log_time
         index = cb.message_indices.get(channel_id)
         if index is None:
-            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id,
-                                                                  records=[])
+            index = cb.message_indices[channel_id] = _PackedMessageIndex(
+                channel_id=channel_id, records=[])
         buf = cb.record_writer._buffer  # the chunk's records (a BytesIO), read at its end
         index.records.append((log_time, buf.tell()))
         cb.num_messages += 1
