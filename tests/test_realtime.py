@@ -179,6 +179,35 @@ def test_a_tick_that_starts_a_period_late_counts_its_missed_slots():
     assert stats.slots == 9
 
 
+def test_idle_housekeeping_runs_between_ticks_only_when_there_is_time():
+    """Real time: the loop's idle call (the run log's chunk close) runs after a tick that
+    left at least idle_min_s of the period, before the wait, never after one that did
+    not, and never in virtual time; what it takes comes out of the wait."""
+    ft = FakeTime()
+    calls = []
+
+    def tick(timing):  # quick ticks, but the 4th and 5th take 0.8 ms of the 1 ms
+        ft.spend(0.0008 if timing.index in (3, 4) else 0.0001)
+        return timing.index < 7
+
+    def idle():
+        calls.append(round((ft.now - 1000.0) * 1e3, 1))
+        ft.spend(0.0003)  # a chunk's zstd
+
+    loop = Loop(1000.0, "realtime", spin_s=0.0, clock=ft.clock, sleep=ft.sleep, idle=idle)
+    try:
+        stats = loop.run(tick)
+    finally:
+        loop.close()
+    # 8 ticks; no time to spare after ticks 3 and 4, and the last one ends the run
+    assert calls == [0.1, 1.1, 2.1, 5.1, 6.1]
+    assert stats.overruns == 0 and stats.missed_deadlines == 0
+    assert max(stats.lateness_us) < 10.0  # 0.1 + 0.3 ms of 1 ms: the deadlines held
+    virtual = []
+    Loop(1000.0, "virtual", idle=lambda: virtual.append(1)).run(lambda t: t.index < 5)
+    assert virtual == []
+
+
 class FakeScheduler:
     """Stands in for the kernel's scheduler calls (no test may put the test process on
     SCHED_FIFO: it would starve the other worker on a 2-core machine)."""

@@ -185,6 +185,38 @@ def test_the_fast_message_path_writes_mcaps_own_bytes(run, tmp_path, monkeypatch
     assert fast.read_bytes() == stock.read_bytes()
 
 
+def test_idle_closes_a_half_full_chunk_and_a_flush_about_to_fall_due(tmp_path):
+    """RunLog.idle (the real-time loop's housekeeping between ticks) closes the open chunk
+    once it holds half of CHUNK_SIZE_BYTES, not before, and does the run-time flush that
+    falls due within its horizon; both only ever move work out of the next tick."""
+    log = RunLog(tmp_path / "idle.mcap", start_epoch_ns=EPOCH_NS, metadata=METADATA,
+                 flush_period_s=FLUSH_S)
+    stats = log._writer._stats
+    msg = _load_force(0.0, 0)
+    k = 0
+    while log._writer.chunk_bytes() < writer_module.CHUNK_SIZE_BYTES // 3:
+        log.write("/load/force", k * 1e-3, msg)
+        k += 1
+    chunks = stats.chunk_count
+    log.idle(1e-3)
+    assert stats.chunk_count == chunks and log._writer.chunk_bytes() > 0  # a third: kept
+    while log._writer.chunk_bytes() < writer_module.CHUNK_SIZE_BYTES // 2:
+        log.write("/load/force", k * 1e-3, msg)
+        k += 1
+    log.idle(1e-3)
+    assert stats.chunk_count == chunks + 1 and log._writer.chunk_bytes() == 0
+    before = log.next_flush_t_s
+    t_last = before - 0.5e-3  # the next tick would flush
+    log.write("/load/force", t_last, msg)
+    log.idle(1e-3)
+    assert log.next_flush_t_s == pytest.approx(t_last + FLUSH_S, abs=1e-8)
+    assert log.next_flush_t_s > before
+    log.close()
+    log.idle(1e-3)  # closed: nothing happens
+    got = list(iter_messages(tmp_path / "idle.mcap", topics=("/load/force",)))
+    assert len(got) == k + 1 and read_log(tmp_path / "idle.mcap").complete
+
+
 # --- the mcap Python readers --------------------------------------------------------------
 
 def test_indexed_and_stream_readers_read_every_message_and_agree(run):

@@ -33,6 +33,12 @@ more than the time it covers, the ticks grow, and the overrun limit ends the run
 ``overrun_limit`` consecutive overruns abort the run, as Simulink Real-Time's overload
 limit does, so that the caller can make the bench safe; the message gives the lateness
 that tripped it.
+
+``idle`` (real time only): housekeeping that may run between ticks instead of inside
+one (the run log's chunk compression, :meth:`hil.logs.writer.RunLog.idle`). It is called
+after a tick when at least ``idle_min_s`` remain before the next deadline, before the
+wait; what it takes comes out of the wait, and if it ever ran past the deadline, the
+next tick's lateness shows it.
 """
 
 from __future__ import annotations
@@ -114,7 +120,8 @@ class Loop:
     def __init__(self, rate_hz: float = 1000.0, pacing: str = "virtual",
                  overrun_limit: int = 10, spin_s: float = 200e-6,
                  clock: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], None] = time.sleep, rt_priority: int = 0):
+                 sleep: Callable[[float], None] = time.sleep, rt_priority: int = 0,
+                 idle: Callable[[], None] | None = None, idle_min_s: float | None = None):
         if pacing not in PACINGS:
             raise ValueError(f"pacing {pacing!r} unknown; choose one of {PACINGS}")
         if not rate_hz > 0.0:
@@ -125,6 +132,9 @@ class Loop:
         self.spin_s = spin_s
         self.clock = clock  # perf_counter: monotonic, and the finest clock there is
         self.sleep = sleep  # tests give a clock and a sleep of their own
+        self.idle = idle
+        # Half a period by default: a chunk close costs ~0.1-0.7 ms on a 2-core VM.
+        self.idle_min_s = 0.5 * self.period if idle_min_s is None else idle_min_s
         self.stats = TimingStats(pacing, self.period)
         self.timing = TickTiming()
         self._t0: float | None = None  # deadline grid origin
@@ -209,6 +219,8 @@ class Loop:
             k = self._k
             deadline = t0 + k * period
             if realtime:
+                if self.idle is not None and deadline - clock() >= self.idle_min_s:
+                    self.idle()
                 self._wait_until(deadline)
                 start = clock()
                 late_slots = int((start - deadline) / period)

@@ -171,7 +171,9 @@ class BenchSession:
         self.kx = kx  # rod travel per motor radian [m/rad] (gear ratio and screw lead)
         # host_clock [s]: the loop's lateness and compute-time clock (perf_counter); a
         # test injects a fixed one to make a virtual-time log reproducible byte for byte.
+        log_idle = getattr(log, "idle", None)  # a RunLog's housekeeping between ticks
         self.loop = Loop(rate_hz, pacing, overrun_limit, rt_priority=rt_priority,
+                         idle=(lambda: log_idle(1.0 / rate_hz)) if log_idle else None,
                          **({"clock": host_clock} if host_clock is not None else {}))
         self.dt = self.loop.period
         self.fc = ForceController(force_cfg or ForceControlConfig(), self.dt)

@@ -104,6 +104,10 @@ class _ChunkWriter(Writer):
                      and hasattr(records, "_buffer")
                      and hasattr(self, "_Writer__maybe_finalize_chunk"))
 
+    def chunk_bytes(self) -> int:
+        """Bytes of records in the open chunk (0 when there is none)."""
+        return self._chunk.count if self._chunk is not None else 0
+
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:
         if not self.fast:
@@ -295,6 +299,21 @@ class RunLog:
     def write_raw(self, topic: str, log_time_ns: int, data: bytes) -> None:
         """Store an already encoded message (a copy from another run log) as it is."""
         self._writer.add_message(self._channels[topic], log_time_ns, data, log_time_ns)
+
+    def idle(self, horizon_s: float = 0.0) -> None:
+        """Housekeeping for the time between two bench ticks (the real-time loop calls it
+        when it has time to spare): close the open chunk once it holds half of
+        ``CHUNK_SIZE_BYTES``, and do the run-time flush that is due within ``horizon_s``
+        of run time [s] now. Either would otherwise fall inside the tick that fills the
+        chunk or reaches the flush time, and a chunk's zstd costs a 1 ms tick 0.1-0.7 ms.
+        Closing a chunk early only makes chunks smaller; flushing early only makes the
+        crash bound tighter. Nothing to do, or a closed log: nothing happens."""
+        if self._closed:
+            return
+        if self._last_t_s + horizon_s >= self._next_flush_t_s:
+            self.flush(self._last_t_s)
+        elif self._writer.chunk_bytes() >= CHUNK_SIZE_BYTES // 2:
+            self._writer.flush()
 
     def metadata(self, name: str, data: Mapping[str, str]) -> None:
         """One more metadata record, e.g. results known only at the end ("timing")."""
