@@ -10,8 +10,10 @@ averaged plant: dozens of runs), then :func:`hil.analysis.discrepancy.run.run` w
 nominal model, then three figures:
 
 * ``named``: the verdict is ``effect`` with the truth's name (or ``none`` when nothing
-  was hidden). ``ambiguous`` with the truth among the rivals is reported as such; it
-  counts only once the separating plan, synthesised with the same truth, names it.
+  was hidden). ``ambiguous`` with the truth among the rivals counts only once the
+  separating plan the workflow wrote, synthesised with the same truth (effect, magnitude,
+  seed), gives ``effect`` with its name (:func:`resolve`); the figures below are then
+  the separating run's.
 * ``param_error``: relative error of the effect's **magnitude** (:func:`magnitude`): one
   physical number per effect, because an effect with several parameters (friction's
   Coulomb, viscous and breakaway torques) can trade them against each other on a plan and
@@ -66,26 +68,31 @@ class Outcome:
     shrink: float  # fraction, nan when not named
     recovered: bool
     wall_s: float
+    # ambiguous: the separating run's verdict and named effect (None when not run)
+    resolved: str | None = None
+    resolved_named: str | None = None
 
     def row(self) -> str:
         got = self.named or (" / ".join(self.rivals) if self.rivals else "-")
+        if self.resolved is not None:
+            got += f"; separating plan: {self.resolved} {self.resolved_named or ''}".rstrip()
         pe = "-" if math.isnan(self.param_error) else f"{100 * self.param_error:+.0f} %"
         sh = "-" if math.isnan(self.shrink) else f"{100 * self.shrink:.0f} %"
         return (f"| {self.effect} | {self.seed} | {self.verdict} | {got} | {pe} | {sh} | "
                 f"{'yes' if self.recovered else 'NO'} |")
 
 
-def one(effect: str, seed: int, plan: str, out: str) -> Outcome:
-    import time
+def synth_and_run(effect: str, seed: int, plan: str, d: Path):
+    """``hil synth`` of ``plan`` with ``effect`` hidden (averaged plant, default noise,
+    +-3 %, ``seed``) into ``d``/synth.mcap (kept: a second call reuses it), then the
+    workflow on it into ``d``/disc. Returns the workflow's result and the truth."""
     from dataclasses import replace
 
-    from hil.analysis.discrepancy.run import EFFECT_SIGNAL, run
+    from hil.analysis.discrepancy.run import run
     from hil.bench.config import load_bench
     from hil.bench.synth import parse_effects, read_truth, synthesize, truth_path
     from hil.plans.plan_file import load_plan
 
-    t0 = time.perf_counter()
-    d = Path(out) / f"{effect}-{seed}"
     d.mkdir(parents=True, exist_ok=True)
     log = d / "synth.mcap"
     if not log.exists():
@@ -93,14 +100,38 @@ def one(effect: str, seed: int, plan: str, out: str) -> Outcome:
         cfg = replace(cfg, simulation=replace(cfg.simulation, fidelity="averaged"))
         effects = parse_effects([] if effect == "none" else [effect])
         synthesize(load_plan(plan), cfg, log_path=log, effects=effects, seed=seed)
-    truth = read_truth(truth_path(log))
-    res = run([log], out=d / "disc", confirm=False)
+    return run([log], out=d / "disc", confirm=False), read_truth(truth_path(log))
+
+
+def resolve(effect: str, seed: int, res, d: Path):
+    """An ``ambiguous`` result: its separating plan synthesised with the same truth and
+    seed, and the workflow's result on that log (or None without a plan)."""
+    if not res.separating_plan:
+        return None
+    return synth_and_run(effect, seed, res.separating_plan, d / "separating")[0]
+
+
+def one(effect: str, seed: int, plan: str, out: str) -> Outcome:
+    import time
+
+    from hil.analysis.discrepancy.run import EFFECT_SIGNAL
+
+    t0 = time.perf_counter()
+    d = Path(out) / f"{effect}-{seed}"
+    res, truth = synth_and_run(effect, seed, plan, d)
     v = res.ident.verdict
     if effect == "none":
         right = v.verdict == "none"
         return Outcome(effect, seed, v.verdict, v.effect, v.rivals, right, math.nan,
                        math.nan, right, time.perf_counter() - t0)
-    right = v.verdict == "effect" and v.effect == effect
+    resolved = resolved_named = None
+    if v.verdict == "ambiguous" and effect in v.rivals:
+        again = resolve(effect, seed, res, d)
+        if again is not None:
+            resolved, resolved_named = again.ident.verdict.verdict, again.ident.verdict.effect
+            if resolved == "effect":
+                res = again  # the figures are the separating run's
+    right = res.ident.verdict.verdict == "effect" and res.ident.verdict.effect == effect
     pe = sh = math.nan
     if right:
         (hidden,) = [e for e in truth["effects"] if e["name"] == effect]
@@ -109,7 +140,7 @@ def one(effect: str, seed: int, plan: str, out: str) -> Outcome:
         sh = res.gap.shrink(EFFECT_SIGNAL[effect]) if res.gap else math.nan
     ok = right and abs(pe) <= PARAM_TOLERANCE and sh >= SHRINK_MIN
     return Outcome(effect, seed, v.verdict, v.effect, v.rivals, right, pe, sh, ok,
-                   time.perf_counter() - t0)
+                   time.perf_counter() - t0, resolved, resolved_named)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -58,11 +58,15 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
               (200.0, 200.0),
               lambda c, g: {"hysteresis_w": _coef(c, "iron_loss:hysteresis_w"),
                             "eddy_w": _coef(c, "iron_loss:eddy_w")}),
-    Candidate("inverter_drop", ("inverter_drop:u_th_v", "inverter_drop:r_on_ohm",
-                                "inverter_drop:e_sw_uj"), (0.0, 0.0, 0.0), (3.0, 0.5, 1000.0),
+    # The switching energy is not fitted (kept off): at its default (30 uJ) it draws
+    # 0.2-1.3 W on the six-case plan, under the power balance's floor, and scales with the
+    # current like the threshold's conduction loss; fitted, it took that loss instead
+    # (185-740 uJ for a true 30, the threshold 0.01-0.2 V for a true 0.3).
+    Candidate("inverter_drop", ("inverter_drop:u_th_v", "inverter_drop:r_on_ohm"),
+              (0.0, 0.0), (3.0, 0.5),
               lambda c, g: {"u_th_v": _coef(c, "inverter_drop:u_th_v"),
                             "r_on_ohm": _coef(c, "inverter_drop:r_on_ohm"),
-                            "e_sw_uj": _coef(c, "inverter_drop:e_sw_uj")}),
+                            "e_sw_uj": 0.0}),
     Candidate("source_resistance", ("source_resistance:r_source_ohm",), (0.0,), (2.0,),
               lambda c, g: {"r_source_ohm": _coef(c, "source_resistance:r_source_ohm")}),
     Candidate("backlash", ("backlash:backlash_mm",), (0.0,), (2.0,),

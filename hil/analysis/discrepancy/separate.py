@@ -4,11 +4,14 @@ When two effects explain a record equally well, each has been fitted to it: the 
 candidate models agree on the strokes that were run. Runs that were not are simulated
 with both (averaged kernel, ideal load ``Nz F_1g``) over a grid of load factors and
 supply voltages the bench can run, and compared on what the bench records: mean rms phase
-current, mean DC current and mean speed per stroke phase, and the stroke time, each in
-units of what the record resolves of it (:data:`RESOLUTION`). The two runs where the
-models differ most become the cases of the separating plan (two cases, so the workflow has
-a held-out stroke on that plan too). The plan is an ordinary TOML plan: ``hil plan check``
-accepts it, ``hil run`` and ``hil synth`` run it.
+current, mean DC current, mean speed and mean V_dem per stroke phase, and the stroke
+time, each in units of what the record resolves of it (:data:`RESOLUTION`). The run
+where the models differ most, and the one where they differ most at another load factor
+and voltage, span the plan: its cases are those two load factors at those two voltages
+(:func:`choose`), so that the workflow, which fits on every other case and judges on
+the rest, fits at both currents and judges at another voltage (an inverter's threshold
+drop and a hotter winding agree at one current, not at two). The plan is an ordinary
+TOML plan: ``hil plan check`` accepts it, ``hil run`` and ``hil synth`` run it.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ VDC_GRID = (14.0, 20.5, 28.0, 32.2)
 NZ_GRID = (0.5, 1.0, 2.0, 3.5)
 # What one record resolves of a stroke-phase mean (noise averaged over ~1 s of 1 kHz
 # samples plus the sensors' offsets), per feature: the unit a difference is counted in.
-RESOLUTION = {"i_rms_a": 0.1, "idc_a": 0.1, "speed_rpm": 20.0, "stroke_time_s": 0.02}
+RESOLUTION = {"i_rms_a": 0.1, "idc_a": 0.1, "speed_rpm": 20.0, "v_dem_v": 0.05,
+              "stroke_time_s": 0.02}
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,7 @@ def _features(res) -> dict[str, float]:
         out[f"{ph} i_rms_a"] = float(np.mean(tr["phase_current_arms"][sel]))
         out[f"{ph} idc_a"] = float(np.mean(tr["dc_current_a"][sel]))
         out[f"{ph} speed_rpm"] = float(np.mean(tr["speed_measured_rpm"][sel]))
+        out[f"{ph} v_dem_v"] = float(np.mean(tr["v_dem_v"][sel]))
     return out
 
 
@@ -81,6 +86,28 @@ def rank_runs(prm_a, prm_b) -> list[Run]:
     return sorted(runs, key=lambda r: -r.separation)
 
 
+def choose(runs: list[Run], seen: set[tuple[float, float]]) -> list[Run]:
+    """The cases of the plan, from ``runs`` (the whole grid, most separating first).
+
+    A: the best run not already in the record (``seen``: its (nz, vdc) pairs, within
+    0.5 V); B: the best one at another load factor and another voltage. The plan is the
+    two load factors at the two voltages, in the order A, B, (nz_B, V_A), (nz_A, V_B):
+    the workflow fits on every other case (A and nz_B at V_A: both currents) and judges
+    on the others (both currents at V_B), so that an effect's parameters that only show at
+    one current (an inverter's threshold drop at light load, its on-resistance at heavy
+    load) are fitted and then carried to another voltage."""
+    def ran(r: Run) -> bool:  # the case's voltage as the record has it (the supply's)
+        return any(abs(r.nz - nz) < 0.01 and abs(r.vdc - v) < 0.5 for nz, v in seen)
+
+    new = [r for r in runs if not ran(r)] or runs
+    a = new[0]
+    b = next((r for r in new if r.nz != a.nz and r.vdc != a.vdc), None)
+    if b is None:
+        return new[:2]
+    at = {(r.nz, r.vdc): r for r in runs}
+    return [a, b, at[(b.nz, a.vdc)], at[(a.nz, b.vdc)]]
+
+
 def separating_plan(rivals: list[str], fitted: dict[str, object],
                     strokes: list[RecordedStroke], out_dir: Path) -> tuple[Path, list[Run]]:
     """Write ``separating_plan.toml`` in ``out_dir`` for the two best ``rivals``;
@@ -88,12 +115,12 @@ def separating_plan(rivals: list[str], fitted: dict[str, object],
     values). Returns the path and the ranked runs."""
     a, b = rivals[:2]
     runs = rank_runs(fitted[a], fitted[b])
-    seen = {(round(s.nz, 3), round(s.vdc_case_v, 2)) for s in strokes}
-    chosen = [r for r in runs if (r.nz, r.vdc) not in seen][:2] or runs[:2]
+    seen = {(s.nz, s.vdc_case_v) for s in strokes}
+    chosen = choose(runs, seen)  # (the grid's runs: every (nz, vdc) pair is in it)
     lines = [
         "# Separating plan written by hil discrepancy: the record was explained equally well",
-        f"# by {a} and by {b}. Simulated with each at its fitted values, these runs differ",
-        "# most (in units of what a record resolves):",
+        f"# by {a} and by {b}. Simulated with each at its fitted values, the two models",
+        "# differ on these runs by (in units of what a record resolves):",
         *(f"#   Nz {r.nz:g}, {r.vdc:g} V: {r.separation:.0f}x, on {r.feature}" for r in chosen),
         "# Run it (hil run, or hil synth with the same truth) and give the new log to",
         "# hil discrepancy.",

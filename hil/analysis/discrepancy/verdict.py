@@ -10,7 +10,9 @@ structure the best of them leaves.
 * **unexplained**: structure remains whatever the library offers: the localisation
   says where;
 * **ambiguous between X and Y**: two effects explain the data within that margin of each
-  other; the separating plan is the run that tells them apart.
+  other; or the evidence is split: X scores best but leaves a region standing out on
+  its own model, while Y, within :data:`RIVAL_SHARE` of X's gain, leaves none. The
+  separating plan is the run that tells them apart.
 
 The margins are in units of the score (twice a log-likelihood): 10 is "very strong
 evidence" on the Kass & Raftery scale of Bayes factors. A score alone is not enough: over
@@ -35,6 +37,13 @@ from hil.analysis.discrepancy.localise import Region
 EFFECT_MARGIN = 25.0  # score a candidate must gain over "none" to be named
 AMBIGUOUS_MARGIN = 10.0  # two effects closer than this are not told apart...
 AMBIGUOUS_SHARE = 0.05  # ...nor closer than this share of the best one's gain
+# A rival within this share of the best one's gain that leaves no structure where the best
+# leaves some splits the evidence: the score (the effects' first-order terms) favours
+# one, the structure (each effect's own model replayed) the other. Measured on a hidden
+# inverter drop (six-case, seed 1): winding temperature scores 8 % of the gain better
+# but leaves the drop's threshold (0.37 V of V_dem below 5 A, z = 44); the inverter
+# drop leaves nothing. Neither is named; the separating plan decides.
+RIVAL_SHARE = 0.10
 EXPLAINED_MIN = 0.3  # share of the held-out mean square an effect must remove
 Z_STRUCTURE = 8.0  # a region this many standard errors off is systematic...
 SHARE_STRUCTURE = 0.5  # ...if its mean is also this large a share of the noise level
@@ -70,6 +79,17 @@ def passes_gain(best: Fit, none: Fit) -> bool:
             and explained(best, none) >= EXPLAINED_MIN)
 
 
+def close_rivals(best: Fit, fits: dict[str, Fit]) -> list[Fit]:
+    """The other effects that pass the gain test and score within :data:`RIVAL_SHARE` of
+    ``best``'s gain (or :data:`AMBIGUOUS_MARGIN`) of it, best first."""
+    none = fits["none"]
+    band = max(AMBIGUOUS_MARGIN, RIVAL_SHARE * (none.score_heldout - best.score_heldout))
+    return sorted((f for f in fits.values()
+                   if f.candidate not in ("none", best.candidate)
+                   and f.score_heldout - best.score_heldout < band and passes_gain(f, none)),
+                  key=lambda f: f.score_heldout)
+
+
 def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]]) -> Verdict:
     """``fits``: candidate -> its fit (held-out score); ``remaining``: candidate -> the
     regions that still stand out after it."""
@@ -92,6 +112,16 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]]) -> Verdict:
                        reason=f"no effect explains enough of the held-out balances ({why})")
     left = remaining.get(best.candidate, [])
     if left:
+        clean = [f.candidate for f in close_rivals(best, fits)
+                 if f.candidate in remaining and not remaining[f.candidate]]
+        if clean:
+            return Verdict("ambiguous", None, ranked, rivals=[best.candidate, *clean],
+                           remaining=left,
+                           reason=f"{best.candidate} scores best but leaves the regions "
+                                  f"below standing out; {' and '.join(clean)} "
+                                  f"{'leaves' if len(clean) == 1 else 'leave'} none, within "
+                                  f"{100 * RIVAL_SHARE:.0f} % of its gain: the record does "
+                                  "not tell them apart")
         return Verdict("unexplained", None, ranked, remaining=left,
                        reason=f"{best.candidate} explains {100 * share:.0f} % of the "
                               "disagreement but not all of it: the regions below still "

@@ -24,6 +24,7 @@ from hil.analysis.discrepancy.verdict import (
     SHARE_STRUCTURE,
     Z_STRUCTURE,
     Verdict,
+    close_rivals,
     judge,
     passes_gain,
 )
@@ -165,6 +166,12 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
         # own error re-measured on it, and only the nominal re-calibration refitted.
         remaining[best.candidate] = _structure_on(best, strokes, blocks, prm, m, fidelity,
                                                   fitter, labels)
+        # The close rivals on their own models too, when the best still leaves structure
+        # there: a rival that leaves none splits the evidence (ambiguous, verdict.py).
+        for f in close_rivals(best, fits) if remaining[best.candidate] else []:
+            if remaining[f.candidate]:
+                remaining[f.candidate] = _structure_on(f, strokes, blocks, prm, m, fidelity,
+                                                       fitter, labels)
         verdict = judge(fits, remaining)
     t3 = time.perf_counter()
     return Identification(verdict, fits, all_regions, strokes, blocks, held, replays,

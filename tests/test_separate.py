@@ -1,0 +1,81 @@
+"""The separating plan (hil/analysis/discrepancy/separate.py): the runs it picks, and that
+what it writes is a plan the bench and ``hil synth`` can run; and the verdict rule that
+asks for it when the evidence is split (verdict.py)."""
+
+import math
+from types import SimpleNamespace
+
+from hil.analysis.discrepancy.fit import Fit
+from hil.analysis.discrepancy.localise import Region
+from hil.analysis.discrepancy.separate import VDC_GRID, Run, choose, separating_plan
+from hil.analysis.discrepancy.verdict import judge
+from hil.plans.plan_file import load_plan
+from sim_targets.ema import load
+
+
+def _runs(sep):
+    return sorted((Run(nz, v, sep(nz, v), "f") for nz in (0.5, 1.0, 2.0) for v in VDC_GRID),
+                  key=lambda r: -r.separation)
+
+
+def test_choose_spans_two_load_factors_at_two_voltages_not_already_run():
+    # the most separating run (Nz 1, 14 V) is already in the record: skipped
+    runs = _runs(lambda nz, v: 100.0 if (nz, v) == (1.0, 14.0) else 10.0 / nz + 1.0 / v)
+    got = choose(runs, {(1.0, 13.98)})
+    assert [(r.nz, r.vdc) for r in got] == [(0.5, 14.0), (1.0, 20.5), (1.0, 14.0), (0.5, 20.5)]
+    # the workflow fits on cases 0 and 2 (both load factors at one voltage) and judges
+    # on 1 and 3 (both at the other)
+    assert {got[0].nz, got[2].nz} == {0.5, 1.0} and got[0].vdc == got[2].vdc
+    assert {got[1].nz, got[3].nz} == {0.5, 1.0} and got[1].vdc == got[3].vdc != got[0].vdc
+
+
+def test_separating_plan_is_a_plan_where_the_two_models_differ(tmp_path):
+    nominal = load()
+    inverter = nominal.with_values({("effect_inverter_drop", "u_th_v"): 0.3,
+                                    ("effect_inverter_drop", "r_on_ohm"): 0.025})
+    winding = nominal.with_values({("effect_winding_temperature", "t_winding_c"): 90.0})
+    seen = [SimpleNamespace(nz=1.0, vdc_case_v=27.98)]
+    path, runs = separating_plan(["inverter_drop", "winding_temperature"],
+                                 {"inverter_drop": inverter, "winding_temperature": winding},
+                                 seen, tmp_path)
+    plan = load_plan(path)
+    cases = [(c.nz, c.vdc) for c in plan.cases]
+    assert len(cases) == 4 and (1.0, 28.0) not in cases
+    assert len({nz for nz, _ in cases}) == 2 and len({v for _, v in cases}) == 2
+    assert all(len(c.strokes) == 2 for c in plan.cases)
+    # the plan starts with the most separating run, and the two models differ there by
+    # many times what a record resolves
+    assert (runs[0].nz, runs[0].vdc) == cases[0] and runs[0].separation > 20.0, runs[:3]
+    # a threshold drop and a resistance differ at light load (the threshold's share of
+    # the drop is largest there): V_dem of the Nz 0.5 retraction's plateau at 14 V
+    light = next(r for r in runs if (r.nz, r.vdc) == (0.5, 14.0))
+    assert light.separation > 10.0 and "v_dem" in light.feature, light
+    # the same model twice: nothing separates them
+    _, same = separating_plan(["a", "b"], {"a": winding, "b": winding}, seen, tmp_path / "s")
+    assert max(r.separation for r in same) == 0.0
+
+
+def _fit(name, score):
+    return Fit(name, {}, {}, {}, 1, score, score_heldout=score,
+               mse_heldout={"power": math.exp(score / 1000.0)}, n_eff_heldout={"power": 1000})
+
+
+LEFT = [Region("voltage", "current 0-5 A", 452, 0.37, 44.0, 1.0)]
+
+
+def test_split_evidence_is_ambiguous_only_for_a_close_clean_rival():
+    # "none" at 0; winding scores best (-16 600) but leaves structure
+    fits = {"none": _fit("none", 0.0), "winding_temperature": _fit("winding_temperature", -16600.0),
+            "inverter_drop": _fit("inverter_drop", -15300.0)}
+    v = judge(fits, {"none": LEFT, "winding_temperature": LEFT, "inverter_drop": []})
+    assert v.verdict == "ambiguous" and v.rivals == ["winding_temperature", "inverter_drop"]
+    # the rival leaves structure too: unexplained
+    v = judge(fits, {"none": LEFT, "winding_temperature": LEFT, "inverter_drop": LEFT})
+    assert v.verdict == "unexplained"
+    # a clean rival 20 % behind is not close: unexplained
+    fits["inverter_drop"] = _fit("inverter_drop", -13000.0)
+    v = judge(fits, {"none": LEFT, "winding_temperature": LEFT, "inverter_drop": []})
+    assert v.verdict == "unexplained"
+    # the best clean and the rival 20 % behind: the best is named
+    v = judge(fits, {"none": LEFT, "winding_temperature": [], "inverter_drop": []})
+    assert v.verdict == "effect" and v.effect == "winding_temperature"
