@@ -8,6 +8,9 @@ Held, and tested here on seed 0 (one full six-case synthesis each, ~2 min of CPU
 * nothing hidden: the verdict is ``none`` (no phantom effect named);
 * a 90 C winding: ``effect winding_temperature``, the rise within 25 % of the truth, the
   held-out DC-current RMSE at least halved;
+* a 30-degree Hall offset: ``effect hall_offset``, the offset within 25 % (the grid has
+  it: 30), the held-out rms-current RMSE at least halved (its terms are the model's own
+  replay with the offset, there is no closed form);
 * the control: the lock hidden and a library without it: ``unexplained``, localised at
   the retraction's start (on two cases, tests/test_findings.py's records, the lock's
   structure is under the threshold and the verdict is ``none``: six are needed).
@@ -42,6 +45,13 @@ def test_hidden_winding_temperature_is_recovered(out):
     assert r.shrink >= recovery.SHRINK_MIN, r.row()
     assert r.recovered
 
+
+def test_hidden_hall_offset_is_recovered(out):
+    r = recovery.one("hall_offset", 0, PLAN, out)
+    assert r.verdict == "effect" and r.named == "hall_offset", r.row()
+    assert abs(r.param_error) <= recovery.PARAM_TOLERANCE, r.row()
+    assert r.shrink >= recovery.SHRINK_MIN, r.row()
+    assert r.recovered
 
 
 def test_an_effect_outside_the_library_is_unexplained_where_it_acts(out):

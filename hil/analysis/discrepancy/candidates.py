@@ -33,6 +33,11 @@ class Candidate:
         return len(self.terms) + len(self.grid)
 
 
+# Hall offsets tried [electrical degrees]: both signs, 5 degrees apart where the default
+# (30) is, so the grid alone is within 17 % of it.
+HALL_OFFSET_GRID = (-45.0, -30.0, -20.0, -10.0, 10.0, 20.0, 25.0, 30.0, 35.0, 45.0)
+
+
 def _coef(c: dict[str, float], term: str) -> float:
     return float(c.get(term, 0.0))
 
@@ -71,6 +76,14 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
               lambda c, g: {"r_source_ohm": _coef(c, "source_resistance:r_source_ohm")}),
     Candidate("backlash", ("backlash:backlash_mm",), (0.0,), (2.0,),
               lambda c, g: {"backlash_mm": _coef(c, "backlash:backlash_mm")}),
+    # A Hall offset moves the balances by no closed form (commutation off the back-EMF's
+    # corners: the pair sees less of it, the current's shape changes), so its column is
+    # the model's own: per offset of the grid, what the nominal model replayed with that
+    # offset moves each balance by, as a smooth function of the operating point
+    # (workflow.add_replayed_terms). The scale is the column's fidelity, near 1.
+    Candidate("hall_offset", ("hall_offset:scale",), (0.75,), (1.25,),
+              lambda c, g: {"offset_deg": g["offset_deg"]},
+              grid={"offset_deg": HALL_OFFSET_GRID}),
 )}
 
 # Nuisance terms: the nominal parameters re-calibrated within their tolerance, a relative

@@ -26,7 +26,21 @@ from scipy.optimize import lsq_linear
 from hil.analysis.discrepancy.candidates import NUISANCE_OFFSETS, NUISANCE_RELATIVE, Candidate
 from hil.analysis.discrepancy.terms import Rows, lock_column, subset
 
-GRID_COLUMNS = {"lock:unlock_force_n": lambda rows, g: lock_column(rows, g["travel_mm"])}
+
+def replayed_column(rows: Rows, term: str, grid: dict[str, float]) -> np.ndarray:
+    """A term with no closed form, one column per grid value, computed from the model's
+    own replay with the effect on (:func:`.workflow.add_replayed_terms`)."""
+    (value,) = grid.values()
+    return rows.columns.get(f"{term}@{value:g}", np.zeros(rows.n))
+
+
+# Terms whose column depends on a candidate's grid value: term -> (a column the rows must
+# have, the column's function).
+GRID_COLUMNS = {
+    "lock:unlock_force_n": ("lock:drive", lambda rows, g: lock_column(rows, g["travel_mm"])),
+    "hall_offset:scale": ("hall_offset:replayed",
+                          lambda rows, g: replayed_column(rows, "hall_offset:scale", g)),
+}
 
 
 @dataclass
@@ -120,8 +134,9 @@ class Fitter:
     def _columns(self, r: Rows, names: list[str], grid: dict[str, float]) -> np.ndarray:
         cols = []
         for n in names:
-            if n in GRID_COLUMNS and "lock:drive" in r.columns:
-                cols.append(GRID_COLUMNS[n](r, grid))
+            if n in GRID_COLUMNS:
+                needs, column = GRID_COLUMNS[n]
+                cols.append(column(r, grid) if needs in r.columns else np.zeros(r.n))
             else:
                 cols.append(r.columns.get(n, np.zeros(r.n)))
         return np.column_stack(cols) if cols else np.zeros((r.n, 0))

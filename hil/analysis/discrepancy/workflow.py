@@ -17,7 +17,7 @@ from hil.analysis.discrepancy.blocks import StrokeBlocks, stroke_blocks
 from hil.analysis.discrepancy.calibrate import BalanceError, fit_balance_error, model_record
 from hil.analysis.discrepancy.candidates import CANDIDATES, with_fit
 from hil.analysis.discrepancy.findings import Finding, findings
-from hil.analysis.discrepancy.fit import Fit, Fitter
+from hil.analysis.discrepancy.fit import GRID_COLUMNS, Fit, Fitter
 from hil.analysis.discrepancy.localise import Region, floors, regions, structure
 from hil.analysis.discrepancy.terms import Model, Rows, all_rows
 from hil.analysis.discrepancy.verdict import (
@@ -101,6 +101,31 @@ def balance_error(strokes: list[RecordedStroke], prm, fidelity: str, m: Model
     return err, replays, err.correct(own)
 
 
+def add_replayed_terms(rows: dict[str, Rows], strokes, blocks, prm, m: Model, fidelity: str,
+                       base: BalanceError, names: tuple[str, ...]) -> None:
+    """The columns of the terms that have no closed form (the Hall offset), into ``rows``:
+    per grid value, the nominal model with the effect at that value is replayed on every
+    stroke, the balances' error on that replay fitted (as for the nominal model's own,
+    ``base``), and the difference of the two, evaluated at the record's operating points,
+    is the column (the change of each balance per unit of the term's scale)."""
+    from sim_targets.ema.effects import EFFECTS
+
+    for name in names:
+        cand = CANDIDATES[name]
+        if not any(t in GRID_COLUMNS and GRID_COLUMNS[t][0].endswith(":replayed")
+                   for t in cand.terms):
+            continue
+        ((key, values),) = cand.grid.items()
+        (term,) = cand.terms
+        section = EFFECTS[name].section
+        for r in rows.values():
+            r.columns[f"{name}:replayed"] = np.ones(r.n)
+        for v in values:
+            err, _, _ = balance_error(strokes, prm.with_values({(section, key): v}), fidelity, m)
+            for r in rows.values():
+                r.columns[f"{term}@{v:g}"] = err.predict(r) - base.predict(r)
+
+
 def _structure_on(best: Fit, strokes, blocks, prm, m: Model, fidelity: str, fitter: Fitter,
                   labels: list[str]) -> list[Region]:
     """The regions that still stand out when the record is compared with the model that
@@ -140,10 +165,11 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
     rows = err.correct(rows)
     t2 = time.perf_counter()
     held = split(blocks) if heldout is None else set(heldout)
-    fitter = Fitter(rows, tolerance, held, floor=err.spread)
     names = candidates or tuple(CANDIDATES)
     if "none" not in names:
         names = ("none", *names)
+    add_replayed_terms(rows, strokes, blocks, prm, m, fidelity, err, names)
+    fitter = Fitter(rows, tolerance, held, floor=err.spread)
     fits = {n: fitter.fit(CANDIDATES[n]) for n in names}
     labels = [b.label for b in blocks]
     floor = floors(fitter.rows, labels, tolerance, own)
