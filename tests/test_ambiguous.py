@@ -17,7 +17,7 @@ Hidden: ``inverter_drop`` at its default (0.3 V, 0.025 ohm, 30 uJ), seed 1, defa
 * that plan, synthesised with the same truth and seed, gives ``effect inverter_drop``,
   with the magnitude (the pair's drop at 10 A) within 25 % of the truth.
 
-~2.5 min of CPU (two syntheses): ``slow``.
+~3.5 min of CPU (two syntheses, two workflows): ``slow``.
 """
 
 import json
