@@ -33,6 +33,11 @@ class Candidate:
         return len(self.terms) + len(self.grid)
 
 
+# Hall offsets tried [electrical degrees]: both signs, 5 degrees apart where the default
+# (30) is, so the grid alone is within 17 % of it.
+HALL_OFFSET_GRID = (-45.0, -30.0, -20.0, -10.0, 10.0, 20.0, 25.0, 30.0, 35.0, 45.0)
+
+
 def _coef(c: dict[str, float], term: str) -> float:
     return float(c.get(term, 0.0))
 
@@ -58,15 +63,27 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
               (200.0, 200.0),
               lambda c, g: {"hysteresis_w": _coef(c, "iron_loss:hysteresis_w"),
                             "eddy_w": _coef(c, "iron_loss:eddy_w")}),
-    Candidate("inverter_drop", ("inverter_drop:u_th_v", "inverter_drop:r_on_ohm",
-                                "inverter_drop:e_sw_uj"), (0.0, 0.0, 0.0), (3.0, 0.5, 1000.0),
+    # The switching energy is not fitted (kept off): at its default (30 uJ) it draws
+    # 0.2-1.3 W on the six-case plan, under the power balance's floor, and scales with the
+    # current like the threshold's conduction loss; fitted, it took that loss instead
+    # (185-740 uJ for a true 30, the threshold 0.01-0.2 V for a true 0.3).
+    Candidate("inverter_drop", ("inverter_drop:u_th_v", "inverter_drop:r_on_ohm"),
+              (0.0, 0.0), (3.0, 0.5),
               lambda c, g: {"u_th_v": _coef(c, "inverter_drop:u_th_v"),
                             "r_on_ohm": _coef(c, "inverter_drop:r_on_ohm"),
-                            "e_sw_uj": _coef(c, "inverter_drop:e_sw_uj")}),
+                            "e_sw_uj": 0.0}),
     Candidate("source_resistance", ("source_resistance:r_source_ohm",), (0.0,), (2.0,),
               lambda c, g: {"r_source_ohm": _coef(c, "source_resistance:r_source_ohm")}),
     Candidate("backlash", ("backlash:backlash_mm",), (0.0,), (2.0,),
               lambda c, g: {"backlash_mm": _coef(c, "backlash:backlash_mm")}),
+    # A Hall offset moves the balances by no closed form (commutation off the back-EMF's
+    # corners: the pair sees less of it, the current's shape changes), so its column is
+    # the model's own: per offset of the grid, what the nominal model replayed with that
+    # offset moves each balance by, as a smooth function of the operating point
+    # (workflow.add_replayed_terms). The scale is the column's fidelity, near 1.
+    Candidate("hall_offset", ("hall_offset:scale",), (0.75,), (1.25,),
+              lambda c, g: {"offset_deg": g["offset_deg"]},
+              grid={"offset_deg": HALL_OFFSET_GRID}),
 )}
 
 # Nuisance terms: the nominal parameters re-calibrated within their tolerance, a relative
