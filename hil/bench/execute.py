@@ -15,6 +15,7 @@ import math
 import os
 import platform
 import shutil
+import signal
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -35,7 +36,7 @@ from hil.bench.force_control import ForceDemand
 from hil.bench.interlocks import InterlockSet, refine
 from hil.bench.run_record import outcome_record, planned_strokes
 from hil.bench.safe_state import BUS_OFF_V, SAFE_BOUND_S, UNLOAD_BOUND_S, UNLOADED_N
-from hil.bench.session import BenchSession, RunAborted, SignalAbort, run_plan
+from hil.bench.session import BenchSession, RunAborted, run_plan
 from hil.logs.safety import faults_survived_text, safety_report
 from hil.plans.criteria import verdict
 from hil.plans.plan_file import PlanError
@@ -44,6 +45,29 @@ from hil.plans.safety import FAULT_KINDS
 # The most run time a killed run may lose from its log [s] (hil.logs.writer closes a
 # chunk at least this often): half the 0.5 s the issue allows.
 FLUSH_PERIOD_S = 0.25
+
+
+class SignalAbort:
+    """While active, SIGTERM (and SIGINT) request an orderly abort by setting ``abort``:
+    the loop notices within one tick, and the runner makes the bench safe and finishes
+    the log. A second signal does nothing more (the making-safe must complete)."""
+
+    def __init__(self, abort: threading.Event):
+        self.abort = abort
+        self._old: dict[int, object] = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                self._old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        self.abort.set()
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
 
 
 class OutputError(OSError):

@@ -21,7 +21,6 @@ A stroke, as on the bench of seed 000 section 3:
 from __future__ import annotations
 
 import math
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -581,29 +580,3 @@ def run_plan(session: BenchSession, plan) -> None:
             session._trace = None
             session._case = session._stroke = ""
 
-
-class SignalAbort:
-    """While active, SIGTERM (and SIGINT) request an orderly abort by setting ``abort``:
-    the loop notices within one tick, and the runner makes the bench safe and finishes
-    the log. A second signal does nothing more (the making-safe must complete)."""
-
-    def __init__(self, abort: threading.Event):
-        self.abort = abort
-        self._old: dict[int, object] = {}
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGTERM, signal.SIGINT):
-                self._old[sig] = signal.signal(sig, self._handler)
-        return self
-
-    def _handler(self, signum, frame):
-        self.abort.set()
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-
-def wall_clock_ns() -> int:
-    return time.time_ns()

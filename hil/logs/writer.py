@@ -66,6 +66,16 @@ _OP_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)
 _MESSAGE_FIXED = _MESSAGE_HEAD.size - 9  # record bytes before the data (after opcode, length)
 
 
+def _widen(span, empty: bool, log_time: int) -> None:
+    """Widen the ``message_start_time`` .. ``message_end_time`` of ``span`` (mcap's file
+    statistics or its open chunk) to ``log_time`` [ns], as mcap does (``empty``: the
+    first message sets the start)."""
+    if empty or log_time < span.message_start_time:
+        span.message_start_time = log_time
+    if log_time > span.message_end_time:
+        span.message_end_time = log_time
+
+
 class _PackedMessageIndex(MessageIndex):
     """mcap's MessageIndex record, written with one ``struct.pack`` for all its entries
     instead of two calls per message (the chunk's close, every ~30 ms of a bench run)."""
@@ -113,21 +123,11 @@ class _ChunkWriter(Writer):
         if not self.fast:
             return super().add_message(channel_id, log_time, data, publish_time, sequence)
         st = self._stats  # Writer.add_message's statistics
-        if st.message_count == 0:
-            st.message_start_time = log_time
-        elif log_time < st.message_start_time:
-            st.message_start_time = log_time
-        if log_time > st.message_end_time:
-            st.message_end_time = log_time
+        _widen(st, st.message_count == 0, log_time)
         st.channel_message_counts[channel_id] += 1
         st.message_count += 1
         cb = self._chunk  # ChunkBuilder.add_message's
-        if cb.num_messages == 0:
-            cb.message_start_time = log_time
-        elif log_time < cb.message_start_time:
-            cb.message_start_time = log_time
-        if log_time > cb.message_end_time:
-            cb.message_end_time = log_time
+        _widen(cb, cb.num_messages == 0, log_time)
         index = cb.message_indices.get(channel_id)
         if index is None:
             index = cb.message_indices[channel_id] = _PackedMessageIndex(
