@@ -59,6 +59,7 @@ def test_shipped_bench_files_are_valid():
                                       "allowed 0 <= rt_priority <= 99 (a whole number)"]),
     ("[loop]\nrt_priority = 1.5\n", ["[loop].rt_priority", "whole number"]),
     ("[loop]\nrt_priority = 'fifo'\n", ["[loop].rt_priority", "must be a number"]),
+    ("[loop]\nspin_us = -5\n", ["[loop].spin_us", "allowed 0 <= spin_us"]),
     ("[force_control]\nkpp = 1\n", ["unknown key [force_control].kpp", "ff_lead"]),
     ("[force_control]\nkp = -1\n", ["[force_control].kp", "allowed 0 <= kp <= 1 1/N"]),
 ])
@@ -80,6 +81,17 @@ def test_rt_priority_is_read_and_reaches_the_loop(tmp_path):
     with sim_session(cfg, rt_priority=cfg.loop.rt_priority, log_dir=tmp_path) as session:
         assert session.loop.rt_priority == 50
         assert session.loop.scheduling == "normal"  # virtual time never asks for it
+
+
+def test_spin_us_is_read_and_reaches_the_loop(tmp_path):
+    """[loop] spin_us [us] sets the real-time wait's busy part; by default the whole 1 kHz
+    period is spun (measured: sleeping between ticks costs missed deadlines)."""
+    from hil.perf.scenario import sim_session
+
+    cfg = load_bench(write(tmp_path, "[loop]\nspin_us = 150\n"))
+    assert cfg.loop.spin_us == 150.0 and load_bench(None).loop.spin_us == 1000.0
+    with sim_session(cfg, log_dir=tmp_path) as session:
+        assert session.loop.spin_s == pytest.approx(150e-6)
 
 
 def test_inverted_sensors_and_canopen_are_valid(tmp_path):

@@ -41,6 +41,7 @@ Example (a real bench)::
     rate_hz = 1000.0
     overrun_limit = 10
     rt_priority = 50           # SCHED_FIFO for the real-time loop (0 = normal scheduling)
+    spin_us = 1000.0           # busy-wait before each deadline [us] (>= period: never sleep)
 """
 
 from __future__ import annotations
@@ -188,10 +189,17 @@ class LoopConfig:
     # Real time only: SCHED_FIFO priority of the loop's thread (1..99; 0 = the normal
     # scheduler). A bench PC runs its loop so; it needs the right (root, CAP_SYS_NICE).
     rt_priority: int = 0
+    # Real time only: how long before each deadline the loop busy-waits instead of
+    # sleeping [us]; a period or more (the default is the 1 kHz period) never sleeps.
+    # Spinning keeps the loop's core awake and its caches warm: on a 2-core VM, sleeping
+    # all but 200 us of each 1 ms period cost 2.5-4x the missed deadlines (hil bench
+    # realtime --spin-us). A bench PC gives its loop a core; lower it to share the core.
+    spin_us: float = 1000.0
 
     RULES = {"rate_hz": Range(10.0, 10_000.0, unit="Hz"),
              "overrun_limit": Range(1, 100_000, integer=True),
-             "rt_priority": Range(0, 99, integer=True)}
+             "rt_priority": Range(0, 99, integer=True),
+             "spin_us": Range(0.0, 1_000_000.0, unit="us")}
 
 
 @dataclass(frozen=True)

@@ -206,6 +206,7 @@ def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | P
                                        rate_hz=cfg.loop.rate_hz,
                                        overrun_limit=overrun_limit or cfg.loop.overrun_limit,
                                        rt_priority=cfg.loop.rt_priority,
+                                       spin_s=cfg.loop.spin_us * 1e-6,
                                        force_cfg=cfg.force_control, progress=progress,
                                        abort=abort, host_clock=clock.perf,
                                        interlocks=armed, faults=faults)

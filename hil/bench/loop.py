@@ -3,6 +3,8 @@
 * **real time**: tick ``k`` is due at ``t0 + k * period`` on the monotonic clock (absolute
   deadlines, so lateness never accumulates); the wait sleeps until ``spin`` before the
   deadline and spins the rest (``time.sleep`` alone overshoots by ~50-100 us on Linux).
+  A bench spins the whole wait by default (``[loop] spin_us``): a core that sleeps
+  between ticks wakes with cold caches, and its ticks compute longer.
   Garbage collection is done before the run and disabled during it, so a collection
   never lands inside a tick. With ``rt_priority`` > 0 the loop's thread runs on
   SCHED_FIFO (as a bench PC runs its loop), so that its wake-up preempts any normally

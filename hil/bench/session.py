@@ -160,6 +160,7 @@ class BenchSession:
     def __init__(self, bench, log, *, demand: ForceDemand, kx: float,
                  force_cfg: ForceControlConfig | None = None, pacing: str = "virtual",
                  rate_hz: float = 1000.0, overrun_limit: int = 10, rt_priority: int = 0,
+                 spin_s: float = 1e-3,
                  interlocks: InterlockSet | None = None,
                  progress: Callable[[dict], None] | None = None,
                  abort: threading.Event | None = None,
@@ -171,7 +172,7 @@ class BenchSession:
         # host_clock [s]: the loop's lateness and compute-time clock (perf_counter); a
         # test injects a fixed one to make a virtual-time log reproducible byte for byte.
         log_idle = getattr(log, "idle", None)  # a RunLog's housekeeping between ticks
-        self.loop = Loop(rate_hz, pacing, overrun_limit, rt_priority=rt_priority,
+        self.loop = Loop(rate_hz, pacing, overrun_limit, spin_s=spin_s, rt_priority=rt_priority,
                          idle=(lambda: log_idle(1.0 / rate_hz)) if log_idle else None,
                          **({"clock": host_clock} if host_clock is not None else {}))
         self.dt = self.loop.period

@@ -97,6 +97,9 @@ def register(sub) -> None:
     rt.add_argument("--rt-priority", type=int, default=0, metavar="P",
                     help="SCHED_FIFO priority 1..99 for the loop's thread, as [loop] "
                          "rt_priority in a bench file (default 0: normal scheduling)")
+    rt.add_argument("--spin-us", type=float, default=None, metavar="US",
+                    help="busy-wait this long before each deadline instead of sleeping, "
+                         "as [loop] spin_us in a bench file (default: the whole period)")
     rt.add_argument("--live", type=int, nargs="?", const=3, default=None, metavar="PAIRS",
                     help="measure what hil run --live adds per tick: PAIRS (default 3) "
                          "runs without and with the run log teed to a live view, "
@@ -163,9 +166,11 @@ def cmd_bench_realtime(args: argparse.Namespace) -> int:
         raise InputError(f"--rt-priority must be in 0..99, got {args.rt_priority}")
     if args.live is not None and args.live < 1:
         raise InputError(f"--live must be a number of pairs >= 1, got {args.live}")
+    if args.spin_us is not None and not 0.0 <= args.spin_us <= 1e6:
+        raise InputError(f"--spin-us must be in 0..1000000 us, got {args.spin_us}")
     kwargs = dict(seconds=args.seconds, hogs=args.hog, fidelity=args.fidelity,
                   max_missed_pct=args.max_missed_pct, max_p99_us=args.max_p99_us,
-                  rt_priority=args.rt_priority, params=args.params)
+                  rt_priority=args.rt_priority, params=args.params, spin_us=args.spin_us)
     if args.live is not None:
         res = live_benchmark(args.live, **kwargs)
         printer = print_live_benchmark

@@ -28,6 +28,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 
 import numpy as np
 from rich.console import Console
@@ -57,7 +58,8 @@ def cpu_hogs(n: int) -> Iterator[list[subprocess.Popen]]:
 
 def realtime_benchmark(seconds: float = 60.0, hogs: int = 0, fidelity: str = "switching",
                        max_missed_pct: float = 0.1, max_p99_us: float = 100.0,
-                       rt_priority: int = 0, params: str = "", live: bool = False) -> dict:
+                       rt_priority: int = 0, params: str = "", live: bool = False,
+                       spin_us: float | None = None) -> dict:
     """Run ``seconds`` of real-time pacing beside ``hogs`` CPU hogs and return the loop's
     timing summary (:meth:`hil.bench.loop.TimingStats.summary`) plus ``compute_mean_us``,
     ``run_s`` (simulated time the loop covered), ``run_minus_wall_ticks``, the bounds and
@@ -72,8 +74,11 @@ def realtime_benchmark(seconds: float = 60.0, hogs: int = 0, fidelity: str = "sw
     aborted = ""
     with contextlib.ExitStack() as stack:
         view = stack.enter_context(LiveView(port=0)) if live else None
+        cfg = sim_config(fidelity, params=params)
+        if spin_us is not None:  # else the bench default ([loop] spin_us)
+            cfg = replace(cfg, loop=replace(cfg.loop, spin_us=spin_us))
         session = stack.enter_context(sim_session(
-            sim_config(fidelity, params=params), pacing="realtime", overrun_limit=10**9,
+            cfg, pacing="realtime", overrun_limit=10**9,
             rt_priority=rt_priority, tee=view.offer if view is not None else None))
         stack.enter_context(cpu_hogs(hogs))
         t_start = session.t
@@ -90,6 +95,7 @@ def realtime_benchmark(seconds: float = 60.0, hogs: int = 0, fidelity: str = "sw
            "simulated_run_s": run_s, "run_minus_wall_ticks": (run_s - tm["wall_s"]) / period,
            "max_missed_pct": max_missed_pct, "max_p99_us": max_p99_us, "aborted": aborted,
            "scheduling": session.loop.scheduling, "live": live,
+           "spin_us": session.loop.spin_s * 1e6,
            "compute_mean_us": sum(compute) / len(compute) if compute else 0.0}
     if view is not None:
         res.update(live_published=view.published, live_dropped=view.dropped)
@@ -110,7 +116,7 @@ def print_realtime_benchmark(res: dict, con: Console | None = None) -> None:
     load = "/".join(f"{x:.2f}" for x in res["load_avg_1_5_15"])
     t = Table(title=f"real-time pacing at 1 kHz, {res['seconds']:g} s of the simulated "
                     f"bench ({res['fidelity']}), {res['hogs']} CPU hog(s) beside it, "
-                    f"{res['scheduling']} scheduling; load "
+                    f"{res['scheduling']} scheduling, spin {res['spin_us']:g} us; load "
                     f"average at start {load} on {res['cpus']} CPUs")
     t.add_column("figure")
     t.add_column("value", justify="right")

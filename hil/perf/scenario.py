@@ -60,7 +60,7 @@ def sim_session(cfg: BenchConfig, *, pacing: str = "virtual", log_dir: Path | No
         session = BenchSession(bench, log, demand=ForceDemand.from_params(prm),
                                kx=rod_travel_per_rad(prm), pacing=pacing,
                                rate_hz=cfg.loop.rate_hz, overrun_limit=overrun_limit,
-                               rt_priority=rt_priority,
+                               rt_priority=rt_priority, spin_s=cfg.loop.spin_us * 1e-6,
                                force_cfg=cfg.force_control)
         stack.callback(session.loop.close)
         yield session
