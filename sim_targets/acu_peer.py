@@ -80,10 +80,10 @@ class SimAcu:
         self._hb = db.get_message_by_name("BENCH_HEARTBEAT")
         self._rx_codecs = {m.frame_id: FrameCodec(m) for m in (self._cmd, self._hb)}
         # (codec, schedule, the frame's values from the feedback) per transmitted frame
-        self._tx = [(FrameCodec(m), Cyclic(cycle_s(m)), values) for m, values in (
-            (db.get_message_by_name(name), values) for name, values in (
-                ("ACU_MOTION", self._motion), ("ACU_CURRENTS", self._currents),
-                ("ACU_POWER", self._power), ("ACU_STATUS", self._status_values)))]
+        tx = (("ACU_MOTION", self._motion), ("ACU_CURRENTS", self._currents),
+              ("ACU_POWER", self._power), ("ACU_STATUS", self._status_values))
+        self._tx = [(FrameCodec(m), Cyclic(cycle_s(m)), values)
+                    for m, values in ((db.get_message_by_name(n), v) for n, v in tx)]
 
         self._last_hb_t = port.t
         self.heartbeat_fault = False

@@ -6,6 +6,7 @@ import functools
 import uuid
 
 import pytest
+from plan_text import plan_toml
 
 from sim_targets.ema import load, simulate_stroke
 
@@ -29,24 +30,12 @@ def channel(request):
     return f"{request.node.name}-{uuid.uuid4().hex[:8]}"
 
 
-NOMINAL_PLAN = """\
-[plan]
-name = "nominal-test"
-description = "one case for the replay and report tests"
-settle_s = 0.2
-
-[defaults]
-current_limit_a = 30.0
-stroke_timeout_s = 20.0
-
-[defaults.criteria]
-completed = { equals = 1 }
-
+NOMINAL_PLAN = plan_toml("nominal-test", """\
 [[case]]
 name = "nominal"
 nz = 1.0
 vdc = 28.0
-"""
+""", settle_s=0.2, description="one case for the replay and report tests")
 
 
 @pytest.fixture(scope="session")

@@ -38,17 +38,10 @@ def test_nothing_hidden_gives_none(out):
     assert r.named is None and r.recovered
 
 
-def test_hidden_winding_temperature_is_recovered(out):
-    r = recovery.one("winding_temperature", 0, PLAN, out)
-    assert r.verdict == "effect" and r.named == "winding_temperature", r.row()
-    assert abs(r.param_error) <= recovery.PARAM_TOLERANCE, r.row()
-    assert r.shrink >= recovery.SHRINK_MIN, r.row()
-    assert r.recovered
-
-
-def test_hidden_hall_offset_is_recovered(out):
-    r = recovery.one("hall_offset", 0, PLAN, out)
-    assert r.verdict == "effect" and r.named == "hall_offset", r.row()
+@pytest.mark.parametrize("effect", ["winding_temperature", "hall_offset"])
+def test_a_hidden_effect_is_recovered(out, effect):
+    r = recovery.one(effect, 0, PLAN, out)
+    assert r.verdict == "effect" and r.named == effect, r.row()
     assert abs(r.param_error) <= recovery.PARAM_TOLERANCE, r.row()
     assert r.shrink >= recovery.SHRINK_MIN, r.row()
     assert r.recovered

@@ -11,6 +11,7 @@ from dataclasses import replace
 import pytest
 from foxglove_client import FoxgloveClient, until
 from mcap.reader import make_reader
+from plan_text import plan_toml
 
 from hil.bench.config import load_bench
 from hil.bench.execute import execute
@@ -19,24 +20,13 @@ from hil.logs.live import LiveView
 from hil.logs.reader import iter_messages
 from hil.plans.plan_file import load_plan
 
-ONE_CASE = """\
-[plan]
-name = "live-one-case"
-settle_s = 0.1
-
-[defaults]
-current_limit_a = 30.0
-stroke_timeout_s = 20.0
-
-[defaults.criteria]
-completed = { equals = 1 }
-
+ONE_CASE = plan_toml("live-one-case", """\
 [[case]]
 name = "nominal"
 nz = 1.0
 vdc = 28.0
 strokes = ["extend"]
-"""
+""", settle_s=0.1)
 
 
 class ClientThread:

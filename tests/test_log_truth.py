@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from plan_text import plan_toml
 from rich.console import Console
 
 from hil.bench.config import load_bench
@@ -21,18 +22,7 @@ from hil.cli.run import print_summary
 from hil.plans.criteria import Limit
 from hil.plans.plan_file import load_plan
 
-TWO_CASES = """\
-[plan]
-name = "abort-test"
-settle_s = 0.1
-
-[defaults]
-current_limit_a = 30.0
-stroke_timeout_s = 20.0
-
-[defaults.criteria]
-completed = { equals = 1 }
-
+TWO_CASES = plan_toml("abort-test", """\
 [[case]]
 name = "nominal"
 nz = 1.0
@@ -43,7 +33,7 @@ name = "normal-low"
 nz = 1.5
 vdc = 22.0
 strokes = ["extend"]
-"""
+""", settle_s=0.1)
 
 
 def _info(capsys, log: Path) -> tuple[int, str, dict]:

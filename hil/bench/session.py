@@ -30,6 +30,7 @@ import numpy as np
 
 from drivers.acu import AcuCmd, AcuMode, DriveMode
 from drivers.hp6032a import Status
+from hil.bench.config import LoopConfig
 from hil.bench.force_control import ForceControlConfig, ForceController, ForceDemand
 from hil.bench.interlocks import InterlockSet, Reading, Trip, refine
 from hil.bench.loop import Loop, OverrunAbort, TickTiming
@@ -160,7 +161,7 @@ class BenchSession:
     def __init__(self, bench, log, *, demand: ForceDemand, kx: float,
                  force_cfg: ForceControlConfig | None = None, pacing: str = "virtual",
                  rate_hz: float = 1000.0, overrun_limit: int = 10, rt_priority: int = 0,
-                 spin_s: float = 1e-3,
+                 spin_s: float = LoopConfig.spin_us * 1e-6,
                  interlocks: InterlockSet | None = None,
                  progress: Callable[[dict], None] | None = None,
                  abort: threading.Event | None = None,
