@@ -99,6 +99,13 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
     from sim_targets.ema import layout as L
 
     ext = s.direction == "extend"
+    # The recorded bus voltage is the ACU's own, behind any harness resistance: it drives
+    # the ACU's link directly. A model's [effect_source_resistance] sits before that
+    # point, so it is switched off here (it would drop the recorded voltage a second
+    # time); its drop is predicted where the supply's readback is compared
+    # (hil.analysis.discrepancy.gap.supply_prediction).
+    if prm["effect_source_resistance", "r_source_ohm"] != 0.0:
+        prm = prm.with_values({("effect_source_resistance", "r_source_ohm"): 0.0})
     plant = Plant(prm, fidelity, start="retracted" if ext else "extended")
     kx = float(plant.p[L.P_KX])
     x0 = s.x_start_mm * 1e-3
@@ -119,7 +126,8 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
     f = s.rec["force_n"]
     v = s.rec["vdc_v"]
     v_prev = np.concatenate([s.rec["vdc_start_v"], v[:-1]])
-    out = {k: np.empty(f.size) for k in (*SIGNALS, "v_dem_v", "speed_demand_rpm", "vdc_v")}
+    out = {k: np.empty(f.size)
+           for k in (*SIGNALS, "v_dem_v", "speed_demand_rpm", "vdc_v", "rod_gap_mm")}
     out["phase_current_a"] = np.empty((f.size, 3))
     drive = np.empty(f.size, dtype=object)
     names = {L.DRIVE_OFF: "OFF", L.DRIVE_GROUNDED: "GROUNDED", L.DRIVE_CDM: "CDM"}
@@ -143,9 +151,14 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
         out["v_dem_v"][i] = row[L.R_VDEM]
         out["speed_demand_rpm"][i] = row[L.R_WDEM_RPM]
         out["vdc_v"][i] = u[L.U_VDC]
+        out["rod_gap_mm"][i] = row[L.R_XROD_MM] - row[L.R_X_MM]  # the backlash's, if on
         out["phase_current_a"][i] = row[L.R_IA], row[L.R_IB], row[L.R_IC]
         drive[i] = names.get(float(row[L.R_DRIVE]), "OFF")
     out["drive_mode"] = drive
+    # The LVDT, as the bench reads it (the load cylinder's piston): the ACU's position, the
+    # rod beyond the model's backlash, and the load cell's compliance under the force.
+    out["rod_position_mm"] = (out["position_mm"] + out.pop("rod_gap_mm")
+                              + f / float(plant.p[L.P_KLC]) * 1e3)
     return out
 
 

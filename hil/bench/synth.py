@@ -46,32 +46,17 @@ import hashlib
 import json
 import os
 import tomllib
-import zlib
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from drivers.ranges import Range, check_number
 from hil.bench.config import SEED_RANGE, BenchConfig
 from hil.bench.execute import HostClock, RunOutcome, execute
+from sim_targets.ema.tolerance import TOLERANCED, draw
 
 # (section, key) -> why a real actuator's value differs from the nominal one.
-PERTURBED: dict[tuple[str, str], str] = {
-    ("motor", "phase_resistance"): "winding tolerance (motor data sheets: +-5..10 %)",
-    ("motor", "phase_inductance"): "winding and lamination tolerance",
-    ("motor", "ke"): "magnet remanence and winding tolerance",
-    ("motor", "rotor_inertia"): "rotor and magnet mass",
-    ("transmission", "gearbox_inertia"): "gear train as built",
-    ("transmission", "screw_inertia"): "roller screw as built",
-    ("transmission", "nut_mass"): "nut and rod as built",
-    ("friction", "coulomb_torque"): "seals, bearings and lubrication of this unit",
-    ("friction", "viscous"): "lubricant and seals of this unit",
-    ("efficiency", "eta_0"): "gear and screw efficiency of this unit at no load",
-    ("efficiency", "eta_inf"): "its efficiency at high load",
-    ("efficiency", "sigma_f"): "the load scale of its efficiency drop",
-}
+PERTURBED = TOLERANCED
 PCT_RANGE = Range(0.0, 20.0, unit="%")
 TRUTH_FORMAT = 1
 SYNTH_RECORD_NOTE = "the truth (effects, parameter values) is not in this log"
@@ -136,15 +121,7 @@ def _number(value: Any, rng: Range, option: str, key: str) -> float:
 def draw_errors(nominal, pct: float, seed: int) -> tuple[dict[tuple[str, str], float], bool]:
     """The perturbed values of :data:`PERTURBED` (``{(section, key): value}``) for
     ``pct`` [%] and ``seed``, and whether ``eta_inf`` had to be capped at ``eta_0``."""
-    seq = np.random.SeedSequence(entropy=seed, spawn_key=(zlib.crc32(b"perturbation"),))
-    u = np.random.Generator(np.random.PCG64(seq)).uniform(-1.0, 1.0, len(PERTURBED))
-    out = {key: nominal[key] * (1.0 + pct / 100.0 * float(ui))
-           for key, ui in zip(PERTURBED, u, strict=True)}
-    eta0, etainf = ("efficiency", "eta_0"), ("efficiency", "eta_inf")
-    capped = out[etainf] > out[eta0]
-    if capped:
-        out[etainf] = out[eta0]
-    return out, capped
+    return draw(nominal, pct, seed, b"perturbation")
 
 
 def truth_model(nominal, effects: dict[str, dict[str, float]],

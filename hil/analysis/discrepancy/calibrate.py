@@ -80,21 +80,20 @@ def fit_balance_error(model_rows: dict[str, Rows]) -> BalanceError:
     return BalanceError(out, spread)
 
 
-def model_record(s: RecordedStroke, prm, fidelity: str, k_lc: float
+def model_record(s: RecordedStroke, prm, fidelity: str
                  ) -> tuple[RecordedStroke, dict[str, np.ndarray]]:
-    """The nominal model's replay of a recorded stroke, as a record of the same form (its
-    ACU's measurements; the DC current and bus voltage averaged over each power frame, as
-    the ACU reports them; the LVDT from the model's rod and the load cell's compliance).
+    """The model's replay of a recorded stroke, as a record of the same form (its ACU's
+    measurements; the DC current and bus voltage averaged over each power frame, as the
+    ACU reports them; the model's LVDT, :func:`~hil.analysis.replay.replay_stroke`).
     Returns (that record, the raw replay)."""
     m = replay_stroke(prm, fidelity, s)
     rec = dict(s.rec)
     for k in ("position_mm", "speed_rpm", "phase_current_arms", "v_dem_v", "speed_demand_rpm",
-              "phase_current_a"):
+              "phase_current_a", "rod_position_mm"):
         rec[k] = m[k]
     frames = power_frame_ticks(s)
     rec["idc_a"] = frame_held(m["idc_a"], frames)
     rec["vdc_v"] = frame_held(m["vdc_v"], frames)
-    rec["rod_position_mm"] = m["position_mm"] + s.rec["force_n"] / k_lc * 1e3
     return replace(s, rec=rec, drive=m["drive_mode"]), m
 
 

@@ -33,6 +33,7 @@ SIGNALS = {  # signal -> unit
     "phase_current_arms": "A",
     "idc_a": "A",
     "supply_v": "V",
+    "rod_gap_mm": "mm",  # the LVDT over the ACU's position (the load cell's give, backlash)
 }
 
 
@@ -66,6 +67,10 @@ def stroke_errors(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm:
     out["idc_a"] = block_means(held(model["idc_a"], frames)) - block_means(s.rec["idc_a"])
     rec, pred = supply_prediction(s, model, r_source_ohm)
     out["supply_v"] = pred - rec
+    lvdt = s.rec.get("rod_position_mm")
+    out["rod_gap_mm"] = (block_means(model["rod_position_mm"] - model["position_mm"])
+                         - block_means(lvdt - s.rec["position_mm"])) if lvdt is not None \
+        else np.zeros(0)
     return {k: v[np.isfinite(v)] for k, v in out.items()}
 
 

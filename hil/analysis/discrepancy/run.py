@@ -29,7 +29,7 @@ EFFECT_SIGNAL = {
     "iron_loss": "idc_a",
     "inverter_drop": "idc_a",
     "source_resistance": "supply_v",
-    "backlash": "position_mm",
+    "backlash": "rod_gap_mm",
     "hall_offset": "phase_current_arms",
 }
 

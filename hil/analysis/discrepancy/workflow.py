@@ -20,6 +20,7 @@ from hil.analysis.discrepancy.findings import Finding, findings
 from hil.analysis.discrepancy.fit import GRID_COLUMNS, Fit, Fitter
 from hil.analysis.discrepancy.localise import Region, floors, regions, structure
 from hil.analysis.discrepancy.terms import Model, Rows, all_rows
+from hil.analysis.discrepancy.tolerance import combined, tolerance_floor
 from hil.analysis.discrepancy.verdict import (
     SHARE_STRUCTURE,
     Z_STRUCTURE,
@@ -91,7 +92,7 @@ def balance_error(strokes: list[RecordedStroke], prm, fidelity: str, m: Model
     removed (what the equations leave on exact data)."""
     replays, model_blocks = [], []
     for s in strokes:
-        ms, raw = model_record(s, prm, fidelity, m.k_lc)
+        ms, raw = model_record(s, prm, fidelity)
         replays.append(raw)
         model_blocks.append(stroke_blocks(ms, m.rms_window_s))
     # (a replay too short for blocks would shift the per-stroke regions of the floor by
@@ -129,15 +130,25 @@ def add_replayed_terms(rows: dict[str, Rows], strokes, blocks, prm, m: Model, fi
 def _structure_on(best: Fit, strokes, blocks, prm, m: Model, fidelity: str, fitter: Fitter,
                   labels: list[str]) -> list[Region]:
     """The regions that still stand out when the record is compared with the model that
-    has ``best``'s effect on at its fitted values (nominal re-calibration refitted)."""
-    err, _, own = balance_error(strokes, with_fit(prm, best), fidelity, m)
+    has ``best``'s effect on at its fitted values (nominal re-calibration refitted), over
+    that model's own floors: its balances' error and its tolerance floor (an actuator
+    with the effect varies around it, not around the nominal one: a 70 K hotter winding
+    makes the pulsing's braking power twice as sensitive to +-3 % of the others,
+    measured on six-case seed 1: 12.6 W of floor against 5.5 W)."""
+    prm_best = with_fit(prm, best)
+    err, _, own = balance_error(strokes, prm_best, fidelity, m)
     again = Fitter(err.correct(all_rows(m, blocks)), fitter.tolerance, fitter.heldout)
     again.sigma, again.eff = fitter.sigma, fitter.eff  # the same noise as every candidate
-    none = again.fit(CANDIDATES["none"])
-    regs = regions(again.rows, again.residuals(none, CANDIDATES["none"]), again.sigma,
-                   again.eff, labels)
+    # The effect's own terms are refitted too (on top of its replayed model): what the
+    # balances' smooth error basis cannot carry of it (the backlash's step in the LVDT
+    # at the load's sign change) is the effect's, not structure left over.
+    cand = CANDIDATES[best.candidate]
+    refit = again.fit(cand)
+    regs = regions(again.rows, again.residuals(refit, cand), again.sigma, again.eff, labels)
+    tol = tolerance_floor(strokes, prm_best, fidelity, m, err, again, labels,
+                          fitter.tolerance)
     return structure(regs, Z_STRUCTURE, SHARE_STRUCTURE,
-                     floors(again.rows, labels, fitter.tolerance, own))
+                     combined(floors(again.rows, labels, fitter.tolerance, own), tol))
 
 
 def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
@@ -172,7 +183,12 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
     fitter = Fitter(rows, tolerance, held, floor=err.spread)
     fits = {n: fitter.fit(CANDIDATES[n]) for n in names}
     labels = [b.label for b in blocks]
-    floor = floors(fitter.rows, labels, tolerance, own)
+    t_fit = time.perf_counter()
+    # Structure must stand above what the equations leave on the model, what the
+    # tolerance moves linearly, and what an actuator within it leaves (replayed).
+    floor = combined(floors(fitter.rows, labels, tolerance, own),
+                     tolerance_floor(strokes, prm, fidelity, m, err, fitter, labels, tolerance))
+    t_floor = time.perf_counter()
     remaining: dict[str, list[Region]] = {}
     all_regions: list[Region] = []
     for n, f in fits.items():
@@ -203,4 +219,5 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
     return Identification(verdict, fits, all_regions, strokes, blocks, held, replays,
                           fitter.rows, err, findings(strokes, replays),
                           {"balances_s": t1 - t0, "nominal_replay_s": t2 - t1,
-                           "fit_s": t3 - t2})
+                           "fit_s": t_fit - t2, "tolerance_floor_s": t_floor - t_fit,
+                           "structure_s": t3 - t_floor})
