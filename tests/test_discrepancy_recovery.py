@@ -12,8 +12,9 @@ Held, and tested here on seed 0 (one full six-case synthesis each, ~2 min of CPU
   it: 30), the held-out rms-current RMSE at least halved (its terms are the model's own
   replay with the offset, there is no closed form);
 * the control: the lock hidden and a library without it: ``unexplained``, localised at
-  the retraction's start (on two cases, tests/test_findings.py's records, the lock's
-  structure is under the threshold and the verdict is ``none``: six are needed).
+  the retraction's start (by a region of the balances or by the signal-level finding
+  that rules out ``none``: every retraction needs more current at its start);
+* (slow) seed 1 of the source resistance, the inverter drop: recovered.
 
 The sweep over every effect and several seeds (``python -m hil.cli.recovery``) does not
 reach the issue's >= 90 % yet, so it is not a test: its table, and what stands in the
@@ -47,6 +48,17 @@ def test_a_hidden_effect_is_recovered(out, effect):
     assert r.recovered
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("effect", ["source_resistance", "inverter_drop"])
+def test_more_hidden_effects_are_recovered(out, effect):
+    """Seed 1 of three more effects (measured this way in docs/discrepancy.md's table);
+    ~4 min of CPU each."""
+    r = recovery.one(effect, 1, PLAN, out)
+    assert r.verdict == "effect" and r.named == effect, r.row()
+    assert abs(r.param_error) <= recovery.PARAM_TOLERANCE, r.row()
+    assert r.shrink >= recovery.SHRINK_MIN, r.row()
+
+
 def test_an_effect_outside_the_library_is_unexplained_where_it_acts(out):
     from pathlib import Path
 
@@ -55,10 +67,11 @@ def test_an_effect_outside_the_library_is_unexplained_where_it_acts(out):
     from hil.analysis.records import recorded_strokes
     from sim_targets.ema import load
 
-    recovery.one("lock", 0, PLAN, out)  # the synthetic record (and the full workflow)
-    strokes = recorded_strokes(Path(out) / "lock-0" / "synth.mcap")[0]
+    log = recovery.synth_log("lock", 0, PLAN, Path(out) / "lock-0")  # the record only
+    strokes = recorded_strokes(log)[0]
     ident = identify(strokes, load(), candidates=tuple(c for c in CANDIDATES if c != "lock"))
     v = ident.verdict
     assert v.verdict == "unexplained", v.reason
-    top = [r.name for r in v.remaining[:3]]
+    # where: a region of the balances, or the signal-level finding that ruled out "none"
+    top = [r.name for r in v.remaining[:3]] + [f.where for f in v.findings]
     assert any(n.startswith("retraction") and ("start" in n or "ramp" in n) for n in top), top

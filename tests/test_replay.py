@@ -241,3 +241,36 @@ def test_the_commanded_replay_needs_a_simulated_run(run_log, tmp_path, capsys):
         w.finish()
     assert main(["replay", str(p), "--commanded"]) == 3
     assert "not a simulated run" in capsys.readouterr().err
+
+
+def test_a_source_resistance_of_the_model_does_not_drop_the_recorded_bus_voltage_again(
+        run_log, prm):
+    """The record's bus voltage is the ACU's own, behind the harness: a model with a
+    source resistance replays exactly as one without (the drop is already in the input;
+    the supply readback is where the resistance shows, gap.supply_prediction)."""
+    from hil.analysis.replay import replay_stroke
+
+    s = recorded_strokes(run_log)[0][1]  # the retraction: 25 A peaks, a 2.5 V drop at 0.1 ohm
+    plain = replay_stroke(prm, "averaged", s)
+    harness = replay_stroke(prm.with_values({("effect_source_resistance", "r_source_ohm"): 0.1}),
+                            "averaged", s)
+    for k in ("position_mm", "speed_rpm", "phase_current_arms", "idc_a", "v_dem_v"):
+        np.testing.assert_array_equal(harness[k], plain[k])
+
+
+def test_the_replayed_lvdt_carries_the_models_backlash(run_log, prm):
+    """The model's LVDT is its rod beyond the backlash, plus the load cell's give: half the
+    free play ahead of the ACU's count under tension, behind it under compression."""
+    from hil.analysis.replay import replay_stroke
+
+    s = recorded_strokes(run_log)[0][0]  # the extension: tension, then compression near its end
+    f = s.rec["force_n"]
+    give_mm = f / prm["load_servo", "load_cell_stiffness"] * 1e3
+    for backlash_mm in (0.0, 0.15):
+        m = replay_stroke(prm.with_values({("effect_backlash", "backlash_mm"): backlash_mm}),
+                          "averaged", s)
+        play = m["rod_position_mm"] - m["position_mm"] - give_mm
+        tension, compression = play[f > 300.0], play[f < -50.0]
+        assert tension.size > 1000 and compression.size > 100
+        assert np.median(tension) == pytest.approx(backlash_mm / 2, abs=0.003)
+        assert np.median(compression) == pytest.approx(-backlash_mm / 2, abs=0.003)

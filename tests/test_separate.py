@@ -79,3 +79,40 @@ def test_split_evidence_is_ambiguous_only_for_a_close_clean_rival():
     # the best clean and the rival 20 % behind: the best is named
     v = judge(fits, {"none": LEFT, "winding_temperature": [], "inverter_drop": []})
     assert v.verdict == "effect" and v.effect == "winding_temperature"
+
+
+def test_a_rival_with_one_of_its_parameters_switched_off_is_no_rival():
+    """An inverter drop fitted with no threshold is an on-resistance in the loop: a hotter
+    winding under another name, one parameter more. Within the margin of the winding, it
+    makes the verdict ambiguous only if the threshold is really there."""
+    fits = {"none": _fit("none", 0.0),
+            "winding_temperature": _fit("winding_temperature", -19798.0),
+            "inverter_drop": _fit("inverter_drop", -19790.0)}
+    fits["inverter_drop"].k = 2
+    clean = {"none": LEFT, "winding_temperature": [], "inverter_drop": []}
+    fits["inverter_drop"].coefficients = {"inverter_drop:u_th_v": 0.0,
+                                          "inverter_drop:r_on_ohm": 0.044}
+    v = judge(fits, clean)
+    assert v.verdict == "effect" and v.effect == "winding_temperature", v.reason
+    fits["inverter_drop"].coefficients["inverter_drop:u_th_v"] = 0.2
+    v = judge(fits, clean)
+    assert v.verdict == "ambiguous" and set(v.rivals) == {"winding_temperature",
+                                                          "inverter_drop"}
+
+
+def test_a_strong_signal_level_finding_rules_out_none():
+    """No candidate gains enough and no balance region stands out, but every retraction
+    needs more current at its start (the paper's first gap) by many standard errors:
+    that is not "none"."""
+    fits = {"none": _fit("none", 0.0), "lock": _fit("lock", -9.0)}
+    quiet = {"none": [], "lock": []}
+
+    def finding(z):
+        return SimpleNamespace(holds=True, z=z, where="retraction start (first 0.3 s)",
+                               text=lambda: f"retraction start, z = {z}")
+
+    assert judge(fits, quiet).verdict == "none"
+    assert judge(fits, quiet, [finding(5.0)]).verdict == "none"  # a finding, not a strong one
+    v = judge(fits, quiet, [finding(25.9)])
+    assert v.verdict == "unexplained" and v.findings[0].where.startswith("retraction start")
+    assert "z = 25.9" in v.reason

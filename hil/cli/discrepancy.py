@@ -103,7 +103,7 @@ def _print(res, d: dict, out: Path) -> None:
         con.print("fitted: " + ", ".join(
             f"{k} = {x:.4g} +- {res.params_std.get(k, math.nan):.2g}"
             for k, x in res.params.items()), highlight=False)
-    regs = v.remaining if v.verdict == "unexplained" else res.ident.regions
+    regs = v.remaining if v.verdict == "unexplained" and v.remaining else res.ident.regions
     con.print("where the nominal model disagrees:" if regs else
               "the nominal model agrees with the record within its noise", highlight=False)
     for g in regs[:5]:

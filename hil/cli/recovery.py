@@ -82,15 +82,13 @@ class Outcome:
                 f"{'yes' if self.recovered else 'NO'} |")
 
 
-def synth_and_run(effect: str, seed: int, plan: str, d: Path):
+def synth_log(effect: str, seed: int, plan: str, d: Path) -> Path:
     """``hil synth`` of ``plan`` with ``effect`` hidden (averaged plant, default noise,
-    +-3 %, ``seed``) into ``d``/synth.mcap (kept: a second call reuses it), then the
-    workflow on it into ``d``/disc. Returns the workflow's result and the truth."""
+    +-3 %, ``seed``) into ``d``/synth.mcap (kept: a second call reuses it)."""
     from dataclasses import replace
 
-    from hil.analysis.discrepancy.run import run
     from hil.bench.config import load_bench
-    from hil.bench.synth import parse_effects, read_truth, synthesize, truth_path
+    from hil.bench.synth import parse_effects, synthesize
     from hil.plans.plan_file import load_plan
 
     d.mkdir(parents=True, exist_ok=True)
@@ -100,6 +98,16 @@ def synth_and_run(effect: str, seed: int, plan: str, d: Path):
         cfg = replace(cfg, simulation=replace(cfg.simulation, fidelity="averaged"))
         effects = parse_effects([] if effect == "none" else [effect])
         synthesize(load_plan(plan), cfg, log_path=log, effects=effects, seed=seed)
+    return log
+
+
+def synth_and_run(effect: str, seed: int, plan: str, d: Path):
+    """:func:`synth_log`, then the workflow on it into ``d``/disc. Returns the workflow's
+    result and the truth."""
+    from hil.analysis.discrepancy.run import run
+    from hil.bench.synth import read_truth, truth_path
+
+    log = synth_log(effect, seed, plan, d)
     return run([log], out=d / "disc", confirm=False), read_truth(truth_path(log))
 
 

@@ -30,12 +30,28 @@ from hil.analysis.replay import power_frame_ticks, replay_stroke
 
 # Smooth functions of the operating point the balance error is fitted with, per balance.
 BASIS = {
-    "power": ("one", "w", "w2", "s2", "ws2", "f", "wf"),
-    "power_pulsing": ("one", "w", "w2", "s2", "ws2", "f", "wf"),
+    "power": ("one", "w", "w2", "s2", "ws2", "f", "wf", "start"),
+    "power_pulsing": ("one", "w", "w2", "s2", "ws2", "f", "wf", "start"),
     "voltage": ("one", "w", "i", "wi", "i2", "a"),
     "supply": ("one",),
     "rod": ("one", "f"),
 }
+
+
+# The first 0.8 s of a stroke in bins [s from the move command], per direction: the
+# block-mean power equation's error after the ramp is a transient of its own (measured on
+# the nominal model's replay of six-case retractions: +6 W at 4-6 mm from the extended
+# end, 0.15-0.2 s in, where the speed loop settles), no smooth function of the operating
+# point. On the model's own replay it is no effect: fitted there, it never takes one
+# from the record (the lock's latch is in the record only).
+START_BINS = (0.0, 0.1, 0.2, 0.3, 0.45, 0.6, 0.8)
+
+
+def _start_columns(rows: Rows) -> list[np.ndarray]:
+    d = rows.features.get("direction", np.zeros(rows.n))
+    return [((d == sign) & (rows.t >= lo) & (rows.t < hi)).astype(float)
+            for sign in (1.0, -1.0) for lo, hi in zip(START_BINS[:-1], START_BINS[1:],
+                                                       strict=True)]
 
 
 def _basis(rows: Rows, balance: str) -> np.ndarray:
@@ -46,7 +62,10 @@ def _basis(rows: Rows, balance: str) -> np.ndarray:
     acc = f.get("accel", np.zeros(rows.n)) / 5000.0  # ~1 on the ramp (0 -> 5000 rpm in 0.1 s)
     cols = {"one": np.ones(rows.n), "w": w, "w2": w * w, "s2": i * i, "ws2": w * i * i,
             "f": frc, "wf": w * frc, "i": i, "wi": w * i, "i2": i * i, "a": acc}
-    return np.column_stack([cols[n] for n in BASIS[balance]])
+    out = [cols[n] for n in BASIS[balance] if n != "start"]
+    if "start" in BASIS[balance]:
+        out += _start_columns(rows)
+    return np.column_stack(out)
 
 
 @dataclass

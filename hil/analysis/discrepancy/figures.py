@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from hil.analysis.discrepancy.gap import BLOCK_TICKS, SIGNALS, block_means
+from hil.analysis.discrepancy.gap import BLOCK_TICKS, SIGNALS, block_means, unit_of
 from hil.analysis.replay import held, power_frame_ticks
 
 PLOTTED = ("position_mm", "speed_rpm", "phase_current_arms", "idc_a")
@@ -73,7 +73,8 @@ def write_figures(res, out_dir: Path) -> Path:
     if res.gap is not None:
         lines += ["", "## The gap, held-out strokes (RMSE of 50 ms means)", "",
                   "| signal | before | after | shrink |", "|---|---|---|---|"]
-        for name, unit in SIGNALS.items():
+        for name in res.gap.before:
+            unit = unit_of(name)
             lines.append(f"| {name} | {_fmt(res.gap.before[name], unit)} | "
                          f"{_fmt(res.gap.after[name], unit)} | "
                          f"{_fmt(100 * res.gap.shrink(name), '%')} |")

@@ -59,6 +59,16 @@ class Fit:
     z_heldout: np.ndarray | None = None
     w_heldout: np.ndarray | None = None
     support: np.ndarray | None = None
+    # judged on the effect's own replayed model (workflow.on_own_model; None: not judged
+    # there): the held-out score and the share explained of that comparison
+    score_own: float | None = None
+    explained_own: float | None = None
+
+    @property
+    def score(self) -> float:
+        """The held-out score the verdict ranks by: on the effect's own model once it
+        has been judged there, else on its first-order terms."""
+        return self.score_heldout if self.score_own is None else self.score_own
 
     def pooled_mse(self) -> float:
         """The held-out whitened mean square, balances weighted by their effective rows."""
@@ -252,6 +262,13 @@ class Fitter:
         own = [i for i, n in enumerate(dh.names) if n in cand.terms]
         fit.support = np.any(dh.a[:, own] != 0.0, axis=1) if own else None
         return fit
+
+    def effect_part(self, fit: Fit, cand: Candidate, r: Rows) -> np.ndarray:
+        """What ``fit``'s effect terms add to the balance of ``r`` [its unit] (terms
+        without a column in ``r``, replayed ones, add nothing)."""
+        cols = self._columns(r, list(cand.terms), fit.grid)
+        return cols @ np.array([fit.coefficients.get(t, 0.0) for t in cand.terms]) \
+            if cand.terms else np.zeros(r.n)
 
     def residuals(self, fit: Fit, cand: Candidate) -> dict[str, np.ndarray]:
         """Each balance's residual after ``fit``, over all rows, in the balance's unit."""

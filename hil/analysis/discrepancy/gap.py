@@ -22,10 +22,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hil.analysis.discrepancy.blocks import START_S
 from hil.analysis.records import RecordedStroke
 from hil.analysis.replay import held, power_frame_ticks, replay_stroke
 
 BLOCK_TICKS = 50  # 50 ms at the 1 kHz record
+# A local effect is judged where it acts, not diluted over a 7 s stroke: window -> (the
+# strokes it is in, its end from the move command [s]). The retraction's start is the
+# lock's travel (seed 000 section 5: "the model does not simulate the lock device").
+WINDOWS = {"retraction start": ("retract", START_S)}
 
 SIGNALS = {  # signal -> unit
     "position_mm": "mm",
@@ -35,6 +40,7 @@ SIGNALS = {  # signal -> unit
     "supply_v": "V",
     "rod_gap_mm": "mm",  # the LVDT over the ACU's position (the load cell's give, backlash)
 }
+BLOCK_SIGNALS = ("position_mm", "speed_rpm", "phase_current_arms", "idc_a", "rod_gap_mm")
 
 
 def block_means(x: np.ndarray, n: int = BLOCK_TICKS) -> np.ndarray:
@@ -57,9 +63,15 @@ def supply_prediction(s: RecordedStroke, model: dict[str, np.ndarray], r_source_
     return rec[ok], s.rec["vdc_v"][i] + r_source_ohm * idc[i]
 
 
+def unit_of(key: str) -> str:
+    """The unit of a compared signal, windowed (``"signal, window"``) or not."""
+    return SIGNALS[key.split(",")[0]]
+
+
 def stroke_errors(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm: float
                   ) -> dict[str, np.ndarray]:
-    """Per signal, the model-minus-record errors the RMSE is taken over."""
+    """Per signal, the model-minus-record errors the RMSE is taken over; and per signal
+    and window of :data:`WINDOWS` the stroke has, those of the window's blocks."""
     out = {}
     for name in ("position_mm", "speed_rpm", "phase_current_arms"):
         out[name] = block_means(model[name]) - block_means(s.rec[name])
@@ -68,9 +80,19 @@ def stroke_errors(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm:
     rec, pred = supply_prediction(s, model, r_source_ohm)
     out["supply_v"] = pred - rec
     lvdt = s.rec.get("rod_position_mm")
-    out["rod_gap_mm"] = (block_means(model["rod_position_mm"] - model["position_mm"])
-                         - block_means(lvdt - s.rec["position_mm"])) if lvdt is not None \
+    # The LVDT's zero is its own (a bias of tens of um is usual; the rod balance fits it
+    # as a nuisance): the stroke's median difference is removed, its shape is compared.
+    gap_err = (block_means(model["rod_position_mm"] - model["position_mm"])
+               - block_means(lvdt - s.rec["position_mm"])) if lvdt is not None \
         else np.zeros(0)
+    ok = np.isfinite(gap_err)
+    out["rod_gap_mm"] = gap_err - np.median(gap_err[ok]) if ok.any() else gap_err
+    t = block_means(s.t) - s.t_cmd  # block centres, from the move command [s]
+    for window, (direction, t_end) in WINDOWS.items():
+        if s.direction == direction:
+            sel = (t >= 0.0) & (t < t_end)
+            for name in BLOCK_SIGNALS:
+                out[f"{name}, {window}"] = out[name][sel[:out[name].size]]
     return {k: v[np.isfinite(v)] for k, v in out.items()}
 
 
@@ -116,10 +138,10 @@ def gap(strokes: list[RecordedStroke], labels: list[str], heldout: list[int],
         s = strokes[k]
         after = replays[k] = replay_stroke(prm_after, fidelity, s)
         eb, ea = stroke_errors(s, before[k], r_b), stroke_errors(s, after, r_a)
-        for name in SIGNALS:
-            parts_b[name].append(eb[name])
-            parts_a[name].append(ea[name])
-            per_stroke.append({"stroke": labels[k], "signal": name, "unit": SIGNALS[name],
+        for name in eb:  # the signals, then their windows the stroke has
+            parts_b.setdefault(name, []).append(eb[name])
+            parts_a.setdefault(name, []).append(ea[name])
+            per_stroke.append({"stroke": labels[k], "signal": name, "unit": unit_of(name),
                                "before": _rmse([eb[name]]), "after": _rmse([ea[name]])})
     return Gap({k: _rmse(v) for k, v in parts_b.items()},
                {k: _rmse(v) for k, v in parts_a.items()}, per_stroke, replays)

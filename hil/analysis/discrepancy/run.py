@@ -19,9 +19,10 @@ from hil.analysis.discrepancy.separate import separating_plan
 from hil.analysis.discrepancy.workflow import DiscrepancyError, Identification, identify
 from hil.analysis.records import RecordedStroke, recorded_strokes
 
-# The signal each effect moves most (docs/effects.md): the one its gap shrink is judged on.
+# The signal each effect moves most (docs/effects.md), where it moves it: the one its gap
+# shrink is judged on (a window of gap.WINDOWS after the comma).
 EFFECT_SIGNAL = {
-    "lock": "phase_current_arms",
+    "lock": "phase_current_arms, retraction start",
     "winding_temperature": "idc_a",
     "magnet_temperature": "phase_current_arms",
     "friction": "phase_current_arms",
@@ -50,7 +51,7 @@ class Result:
 
     def as_dict(self) -> dict:
         v = self.ident.verdict
-        none = self.ident.fits["none"].score_heldout
+        none = self.ident.fits["none"].score
         return {
             "verdict": v.verdict,
             "effect": v.effect,
@@ -59,8 +60,8 @@ class Result:
             "params": self.params,
             "params_std": self.params_std,
             "candidates": [
-                {"name": f.candidate, "score": f.score_heldout,
-                 "gain_over_none": none - f.score_heldout, "k": f.k,
+                {"name": f.candidate, "score": f.score,
+                 "gain_over_none": none - f.score, "k": f.k,
                  "params": physical(f)[0]}
                 for f in v.ranked],
             "localisation": [g.as_dict() for g in self.ident.regions[:12]],

@@ -38,11 +38,12 @@ STREAM = b"discrepancy tolerance floor"
 
 def tolerance_floor(strokes, prm, fidelity: str, m: Model, err: BalanceError,
                     fitter: Fitter, labels: list[str], tolerance: float,
-                    draws: int = DRAWS) -> dict[tuple[str, str], float]:
+                    draws: int = DRAWS, balances=None) -> dict[tuple[str, str], float]:
     """(balance, region) -> the mean disagreement there that +-``tolerance`` on the
     actuator's parameters leaves after re-calibration [the balance's unit]. ``fitter``:
     the record's (its held-out split, noise levels and effective fractions are used,
-    so that the draws are judged as the record is)."""
+    so that the draws are judged as the record is); ``err`` and ``balances`` (rows ->
+    rows, the equations with an effect's terms in them): as the record is compared."""
     means: dict[tuple[str, str], list[float]] = {}
     for k in range(draws):
         values, _ = draw(prm.values, 100.0 * tolerance, k, STREAM)
@@ -51,7 +52,9 @@ def tolerance_floor(strokes, prm, fidelity: str, m: Model, err: BalanceError,
         blocks = [stroke_blocks(s, m.rms_window_s) for s in pseudo]
         if any(b is None for b in blocks):  # a replay too short to block: no floor from it
             continue
-        again = Fitter(err.correct(all_rows(m, blocks)), tolerance, fitter.heldout)
+        rows = all_rows(m, blocks)
+        again = Fitter(err.correct(balances(rows) if balances else rows), tolerance,
+                       fitter.heldout)
         again.sigma = {b: fitter.sigma.get(b, s) for b, s in again.sigma.items()}
         again.eff = {b: fitter.eff.get(b, e) for b, e in again.eff.items()}
         none = again.fit(CANDIDATES["none"])
@@ -61,11 +64,3 @@ def tolerance_floor(strokes, prm, fidelity: str, m: Model, err: BalanceError,
     return {key: max(float(np.max(np.abs(v))), SPREAD * float(np.sqrt(np.mean(np.square(v)))))
             for key, v in means.items()}
 
-
-def combined(*floors: dict[tuple[str, str], float]) -> dict[tuple[str, str], float]:
-    """The larger of several floors, region by region."""
-    out: dict[tuple[str, str], float] = {}
-    for f in floors:
-        for key, v in f.items():
-            out[key] = max(out.get(key, 0.0), v)
-    return out

@@ -6,13 +6,20 @@ structure the best of them leaves.
   mean square, balances weighted by their effective rows), beats every other candidate
   by :data:`AMBIGUOUS_MARGIN` or :data:`AMBIGUOUS_SHARE` of its gain, whichever is
   larger, and leaves no region standing out of the noise;
-* **none**: no candidate does, and "none" leaves no structure;
+* **none**: no candidate does, "none" leaves no structure, and no signal-level finding
+  (the paper's two gaps, findings.py) holds at :data:`Z_STRUCTURE`;
 * **unexplained**: structure remains whatever the library offers: the localisation
   says where;
 * **ambiguous between X and Y**: two effects explain the data within that margin of each
   other; or the evidence is split: X scores best but leaves a region standing out on
   its own model, while Y, within :data:`RIVAL_SHARE` of X's gain, leaves none. The
   separating plan is the run that tells them apart.
+
+The leading candidates are first scored on their first-order terms; when that leaves the
+record unexplained, they are scored again on their own replayed models
+(``workflow.on_own_model``), and that score and explained share are the ones judged. A
+rival with one parameter more that the fit switched off (:func:`nested`) is the best one
+under another name, not a rival.
 
 The margins are in units of the score (twice a log-likelihood): 10 is "very strong
 evidence" on the Kass & Raftery scale of Bayes factors. A score alone is not enough: over
@@ -57,13 +64,18 @@ class Verdict:
     rivals: list[str] = field(default_factory=list)  # the ambiguous set (best first)
     remaining: list[Region] = field(default_factory=list)  # structure after the best
     reason: str = ""
+    # signal-level findings (findings.py) strong enough to rule out "none"
+    findings: list = field(default_factory=list)
 
 
 def explained(fit: Fit, none: Fit) -> float:
     """Share of the nominal model's held-out whitened mean square that ``fit`` removes,
     on the rows where the effect acts (its terms' support: the lock's first millimetres
     of a retraction, the backdrive's aiding-load blocks), balances weighted by their
-    effective rows. A local effect is judged where it is, not diluted in the record."""
+    effective rows. A local effect is judged where it is, not diluted in the record.
+    Once the effect has been judged on its own replayed model, that share is the one."""
+    if fit.explained_own is not None:
+        return fit.explained_own
     sup = fit.support
     if sup is None or not sup.any() or none.z_heldout is None:
         return 1.0 - fit.pooled_mse() / none.pooled_mse() if none.pooled_mse() > 0 else 0.0
@@ -75,29 +87,49 @@ def explained(fit: Fit, none: Fit) -> float:
 
 def passes_gain(best: Fit, none: Fit) -> bool:
     """``best`` gains the score and explains the share a name needs (structure aside)."""
-    return (none.score_heldout - best.score_heldout >= EFFECT_MARGIN
+    return (none.score - best.score >= EFFECT_MARGIN
             and explained(best, none) >= EXPLAINED_MIN)
+
+
+def nested(rival: Fit, best: Fit) -> bool:
+    """``rival`` is ``best`` under another name: it has more parameters and the fit
+    switched one of its own off (at a lower bound of 0). The inverter drop with no
+    threshold is an on-resistance in the loop, which is what a hotter winding is; the
+    record cannot prefer it, and parsimony names the simpler (measured on six-case seeds
+    0 and 1, a 90 C winding hidden: U_th = 0.00 V, within 10 of the winding's score)."""
+    from hil.analysis.discrepancy.candidates import CANDIDATES
+
+    cand = CANDIDATES[rival.candidate]
+    return rival.k > best.k and any(
+        lo == 0.0 and rival.coefficients.get(t, 0.0) <= 0.0
+        for t, lo in zip(cand.terms, cand.lower, strict=True))
 
 
 def close_rivals(best: Fit, fits: dict[str, Fit]) -> list[Fit]:
     """The other effects that pass the gain test and score within :data:`RIVAL_SHARE` of
     ``best``'s gain (or :data:`AMBIGUOUS_MARGIN`) of it, best first."""
     none = fits["none"]
-    band = max(AMBIGUOUS_MARGIN, RIVAL_SHARE * (none.score_heldout - best.score_heldout))
+    band = max(AMBIGUOUS_MARGIN, RIVAL_SHARE * (none.score - best.score))
     return sorted((f for f in fits.values()
                    if f.candidate not in ("none", best.candidate)
-                   and f.score_heldout - best.score_heldout < band and passes_gain(f, none)),
-                  key=lambda f: f.score_heldout)
+                   and f.score - best.score < band and passes_gain(f, none)
+                   and not nested(f, best)),
+                  key=lambda f: f.score)
 
 
-def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]]) -> Verdict:
+def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=()
+          ) -> Verdict:
     """``fits``: candidate -> its fit (held-out score); ``remaining``: candidate -> the
-    regions that still stand out after it."""
-    ranked = sorted(fits.values(), key=lambda f: f.score_heldout)
+    regions that still stand out after it; ``findings``: the signal-level findings
+    (findings.py). One that holds at :data:`Z_STRUCTURE` rules out ``none``: the lock's
+    extra current at a retraction's start (0.9 A rms, z = 26 over six strokes) is a few
+    watts of the power balance over a few blocks, under its floor, and plain in the
+    current."""
+    ranked = sorted(fits.values(), key=lambda f: f.score)
     none = fits["none"]
     effects = [f for f in ranked if f.candidate != "none"]
     best = effects[0] if effects else None
-    gain = none.score_heldout - best.score_heldout if best else 0.0
+    gain = none.score - best.score if best else 0.0
     share = explained(best, none) if best else 0.0
     if best is None or gain < EFFECT_MARGIN or share < EXPLAINED_MIN:
         left = remaining.get("none", [])
@@ -108,6 +140,12 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]]) -> Verdict:
             return Verdict("unexplained", None, ranked, remaining=left,
                            reason="the nominal model leaves systematic disagreement and no "
                                   f"effect of the library explains it ({why})")
+        strong = [f for f in findings if f.holds and abs(f.z) >= Z_STRUCTURE]
+        if strong:
+            return Verdict("unexplained", None, ranked, findings=strong,
+                           reason="the record disagrees with the model at signal level ("
+                                  + "; ".join(f.text() for f in strong) + ") and no effect "
+                                  f"of the library explains it ({why})")
         return Verdict("none", None, ranked,
                        reason=f"no effect explains enough of the held-out balances ({why})")
     left = remaining.get(best.candidate, [])
@@ -128,7 +166,7 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]]) -> Verdict:
                               "stand out")
     margin = max(AMBIGUOUS_MARGIN, AMBIGUOUS_SHARE * gain)
     rivals = [f.candidate for f in effects
-              if f.score_heldout - best.score_heldout < margin
+              if f.score - best.score < margin and (f is best or not nested(f, best))
               and explained(f, none) >= EXPLAINED_MIN and not remaining.get(f.candidate)]
     if len(rivals) > 1:
         return Verdict("ambiguous", None, ranked, rivals=rivals,

@@ -9,7 +9,7 @@ adds the model file, the re-simulation and the report.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -20,16 +20,27 @@ from hil.analysis.discrepancy.findings import Finding, findings
 from hil.analysis.discrepancy.fit import GRID_COLUMNS, Fit, Fitter
 from hil.analysis.discrepancy.localise import Region, floors, regions, structure
 from hil.analysis.discrepancy.terms import Model, Rows, all_rows
-from hil.analysis.discrepancy.tolerance import combined, tolerance_floor
+from hil.analysis.discrepancy.tolerance import tolerance_floor
 from hil.analysis.discrepancy.verdict import (
+    EFFECT_MARGIN,
     SHARE_STRUCTURE,
     Z_STRUCTURE,
     Verdict,
-    close_rivals,
+    explained,
     judge,
-    passes_gain,
 )
 from hil.analysis.records import RecordedStroke
+
+# How many of the leading candidates are judged on their own replayed models when their
+# first-order terms leave the record unexplained (each costs a replay of every stroke,
+# and a dozen more when structure stands above the linear floors).
+OWN_MODEL_MAX = 3
+# Comparisons with the replayed model for an effect without a grid parameter (a replay
+# of every stroke each), each followed by its Gauss-Newton step, until a step moves no
+# coefficient by STEP_TOLERANCE. One: the others' cost (~4 s each) was not measured to
+# buy anything yet.
+GAUSS_NEWTON_STEPS = 1
+STEP_TOLERANCE = 0.05
 
 
 class DiscrepancyError(ValueError):
@@ -85,9 +96,11 @@ def check_strokes(strokes: list[RecordedStroke]) -> None:
                 "V_dem and speed demand, and the load-cell force")
 
 
-def balance_error(strokes: list[RecordedStroke], prm, fidelity: str, m: Model
+def balance_error(strokes: list[RecordedStroke], prm, fidelity: str, m: Model,
+                  balances=None
                   ) -> tuple[BalanceError, list[dict[str, np.ndarray]], dict[str, Rows]]:
-    """The balances' own error (in the equations of ``m``) on the replay of ``strokes``
+    """The balances' own error (in the equations of ``m``, or of ``balances(rows)``: the
+    rows of those equations with an effect's terms in them) on the replay of ``strokes``
     by the model ``prm``; also the raw replays and the replay's rows with that error
     removed (what the equations leave on exact data)."""
     replays, model_blocks = [], []
@@ -98,6 +111,8 @@ def balance_error(strokes: list[RecordedStroke], prm, fidelity: str, m: Model
     # (a replay too short for blocks would shift the per-stroke regions of the floor by
     # one stroke: only the record's strokes with blocks are replayed, so it does not occur)
     own = all_rows(m, [b for b in model_blocks if b is not None])
+    if balances is not None:
+        own = balances(own)
     err = fit_balance_error(own)
     return err, replays, err.correct(own)
 
@@ -127,28 +142,66 @@ def add_replayed_terms(rows: dict[str, Rows], strokes, blocks, prm, m: Model, fi
                 r.columns[f"{term}@{v:g}"] = err.predict(r) - base.predict(r)
 
 
-def _structure_on(best: Fit, strokes, blocks, prm, m: Model, fidelity: str, fitter: Fitter,
-                  labels: list[str]) -> list[Region]:
-    """The regions that still stand out when the record is compared with the model that
-    has ``best``'s effect on at its fitted values (nominal re-calibration refitted), over
-    that model's own floors: its balances' error and its tolerance floor (an actuator
-    with the effect varies around it, not around the nominal one: a 70 K hotter winding
-    makes the pulsing's braking power twice as sensitive to +-3 % of the others,
+def on_own_model(best: Fit, none: Fit, strokes, blocks, prm, m: Model, fidelity: str,
+                 fitter: Fitter, labels: list[str]) -> list[Region]:
+    """Judge ``best`` on its own model: the record compared with the model that has the
+    effect on at its fitted values, replayed (the linear terms are only the effect's first
+    order: a lower backdrive efficiency also moves the extension's pulsing, a 70 K hotter
+    winding its braking currents). The balances' error is re-measured on that replay,
+    the nominal re-calibration and the effect's own terms refitted on top (what the
+    smooth error basis cannot carry of the effect, such as the backlash's step in the
+    LVDT where the load changes sign, is the effect's, not structure left over).
+
+    Updates ``best`` in place: ``score_own`` and ``explained_own`` (the held-out score,
+    and the share of the nominal model's held-out disagreement, where the effect acts,
+    that this comparison removes) and, for an effect without a grid parameter, its
+    coefficients by the refit's steps (Gauss-Newton on the replayed model, up to
+    :data:`GAUSS_NEWTON_STEPS`). Returns the regions that still stand out,
+    over that model's own floors: its balances' error and its tolerance floor (an
+    actuator with the effect varies around it, not around the nominal one: a 70 K hotter
+    winding makes the pulsing's braking power twice as sensitive to +-3 % of the others,
     measured on six-case seed 1: 12.6 W of floor against 5.5 W)."""
-    prm_best = with_fit(prm, best)
-    err, _, own = balance_error(strokes, prm_best, fidelity, m)
-    again = Fitter(err.correct(all_rows(m, blocks)), fitter.tolerance, fitter.heldout)
-    again.sigma, again.eff = fitter.sigma, fitter.eff  # the same noise as every candidate
-    # The effect's own terms are refitted too (on top of its replayed model): what the
-    # balances' smooth error basis cannot carry of it (the backlash's step in the LVDT
-    # at the load's sign change) is the effect's, not structure left over.
     cand = CANDIDATES[best.candidate]
-    refit = again.fit(cand)
+    for _ in range(1 if cand.grid else GAUSS_NEWTON_STEPS):
+        at = replace(best, coefficients=dict(best.coefficients))  # this step's model
+        prm_at = with_fit(prm, at)
+
+        def balances(rows: dict[str, Rows], at: Fit = at) -> dict[str, Rows]:
+            # The balances with the effect's terms in them, at its fitted values: their
+            # error on the effect's replay is then only the equations' (the smooth basis
+            # need not carry the effect: a backdrive ratio acts on aiding blocks only).
+            return {b: replace(r, residual=r.residual - fitter.effect_part(at, cand, r))
+                    for b, r in rows.items()}
+
+        err, _, own = balance_error(strokes, prm_at, fidelity, m, balances)
+        again = Fitter(err.correct(balances(all_rows(m, blocks))), fitter.tolerance,
+                       fitter.heldout)
+        again.sigma, again.eff = fitter.sigma, fitter.eff  # the same noise as every one
+        refit = again.fit(cand)
+        if cand.grid:
+            break
+        moved = False
+        for (t, lo, hi) in zip(cand.terms, cand.lower, cand.upper, strict=True):
+            x = min(max(at.coefficients.get(t, 0.0) + refit.coefficients.get(t, 0.0), lo), hi)
+            moved |= abs(x - at.coefficients.get(t, 0.0)) > STEP_TOLERANCE * max(abs(x), 1e-12)
+            best.coefficients[t] = x
+        if not moved:
+            break
+    best.score_own = refit.score_heldout
+    best.explained_own = explained(replace(refit, support=best.support), none)
     regs = regions(again.rows, again.residuals(refit, cand), again.sigma, again.eff, labels)
-    tol = tolerance_floor(strokes, prm_best, fidelity, m, err, again, labels,
-                          fitter.tolerance)
-    return structure(regs, Z_STRUCTURE, SHARE_STRUCTURE,
-                     combined(floors(again.rows, labels, fitter.tolerance, own), tol))
+    return standing_out(regs, floors(again.rows, labels, fitter.tolerance, own),
+                        lambda: tolerance_floor(strokes, prm_at, fidelity, m, err, again,
+                                                labels, fitter.tolerance, balances=balances))
+
+
+def standing_out(regs: list[Region], linear: dict[tuple[str, str], float], tolerance_of
+                 ) -> list[Region]:
+    """The regions of ``regs`` that stand out above the ``linear`` floors and, if any
+    does, above the tolerance floor too (``tolerance_of()``: a dozen replays, so only
+    measured when it can change the answer)."""
+    left = structure(regs, Z_STRUCTURE, SHARE_STRUCTURE, linear)
+    return structure(left, Z_STRUCTURE, SHARE_STRUCTURE, tolerance_of()) if left else left
 
 
 def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
@@ -185,39 +238,38 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
     labels = [b.label for b in blocks]
     t_fit = time.perf_counter()
     # Structure must stand above what the equations leave on the model, what the
-    # tolerance moves linearly, and what an actuator within it leaves (replayed).
-    floor = combined(floors(fitter.rows, labels, tolerance, own),
-                     tolerance_floor(strokes, prm, fidelity, m, err, fitter, labels, tolerance))
-    t_floor = time.perf_counter()
+    # tolerance moves linearly, and what an actuator within it leaves (replayed, once).
+    linear = floors(fitter.rows, labels, tolerance, own)
+    tol: dict[tuple[str, str], float] = {}
+
+    def tolerance_of() -> dict[tuple[str, str], float]:
+        if not tol:
+            tol.update(tolerance_floor(strokes, prm, fidelity, m, err, fitter, labels,
+                                       tolerance))
+        return tol
+
     remaining: dict[str, list[Region]] = {}
     all_regions: list[Region] = []
     for n, f in fits.items():
-        res = fitter.residuals(f, CANDIDATES[n])
-        regs = regions(fitter.rows, res, fitter.sigma, fitter.eff, labels)
+        regs = regions(fitter.rows, fitter.residuals(f, CANDIDATES[n]), fitter.sigma,
+                       fitter.eff, labels)
         if n == "none":
             all_regions = regs
-        remaining[n] = structure(regs, Z_STRUCTURE, SHARE_STRUCTURE, floor)
-    verdict = judge(fits, remaining)
-    best = next((f for f in verdict.ranked if f.candidate != "none"), None)
-    if verdict.verdict == "unexplained" and best is not None and remaining[best.candidate] \
-            and passes_gain(best, fits["none"]):
-        # The structure test of a winner, on its own model: the linear terms are the
-        # effect's first order, and a large effect (a 70 K hotter winding) also changes
-        # what the balances' simplifications leave (the pulsing's braking currents). So
-        # the model with the effect on at its fitted values is replayed, the balances'
-        # own error re-measured on it, and only the nominal re-calibration refitted.
-        remaining[best.candidate] = _structure_on(best, strokes, blocks, prm, m, fidelity,
-                                                  fitter, labels)
-        # The close rivals on their own models too, when the best still leaves structure
-        # there: a rival that leaves none splits the evidence (ambiguous, verdict.py).
-        for f in close_rivals(best, fits) if remaining[best.candidate] else []:
-            if remaining[f.candidate]:
-                remaining[f.candidate] = _structure_on(f, strokes, blocks, prm, m, fidelity,
-                                                       fitter, labels)
-        verdict = judge(fits, remaining)
+        remaining[n] = standing_out(regs, linear, tolerance_of)
+    t_floor = time.perf_counter()
+    found = findings(strokes, replays)
+    verdict = judge(fits, remaining, found)
+    if verdict.verdict == "unexplained":
+        # The leading candidates by score, judged on their own models (on_own_model):
+        # their first-order terms did not account for the record; their models may.
+        for f in [f for f in verdict.ranked if f.candidate != "none"
+                  and fits["none"].score - f.score >= EFFECT_MARGIN][:OWN_MODEL_MAX]:
+            remaining[f.candidate] = on_own_model(f, fits["none"], strokes, blocks, prm, m,
+                                                  fidelity, fitter, labels)
+        verdict = judge(fits, remaining, found)
     t3 = time.perf_counter()
     return Identification(verdict, fits, all_regions, strokes, blocks, held, replays,
-                          fitter.rows, err, findings(strokes, replays),
+                          fitter.rows, err, found,
                           {"balances_s": t1 - t0, "nominal_replay_s": t2 - t1,
                            "fit_s": t_fit - t2, "tolerance_floor_s": t_floor - t_fit,
                            "structure_s": t3 - t_floor})
