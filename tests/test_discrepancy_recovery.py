@@ -51,7 +51,7 @@ def test_a_hidden_effect_is_recovered(out, effect):
 @pytest.mark.slow
 @pytest.mark.parametrize("effect", ["source_resistance", "inverter_drop"])
 def test_more_hidden_effects_are_recovered(out, effect):
-    """Seed 1 of three more effects (measured this way in docs/discrepancy.md's table);
+    """Seed 1 of two more effects (measured this way in docs/discrepancy.md's table);
     ~4 min of CPU each."""
     r = recovery.one(effect, 1, PLAN, out)
     assert r.verdict == "effect" and r.named == effect, r.row()

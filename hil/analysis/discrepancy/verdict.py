@@ -95,8 +95,9 @@ def nested(rival: Fit, best: Fit) -> bool:
     """``rival`` is ``best`` under another name: it has more parameters and the fit
     switched one of its own off (at a lower bound of 0). The inverter drop with no
     threshold is an on-resistance in the loop, which is what a hotter winding is; the
-    record cannot prefer it, and parsimony names the simpler (measured on six-case seeds
-    0 and 1, a 90 C winding hidden: U_th = 0.00 V, within 10 of the winding's score)."""
+    record cannot prefer it, and parsimony names the simpler (measured on six-case seed
+    1, a 90 C winding hidden: U_th = 0.00 V, within 10 of the winding's score). Only the
+    rival is tested: a best candidate nested over a simpler rival is not (not seen)."""
     from hil.analysis.discrepancy.candidates import CANDIDATES
 
     cand = CANDIDATES[rival.candidate]

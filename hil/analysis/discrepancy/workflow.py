@@ -33,7 +33,7 @@ from hil.analysis.records import RecordedStroke
 
 # How many of the leading candidates are judged on their own replayed models when their
 # first-order terms leave the record unexplained (each costs a replay of every stroke,
-# and a dozen more when structure stands above the linear floors).
+# and six more when structure stands above the linear floors).
 OWN_MODEL_MAX = 3
 # Comparisons with the replayed model for an effect without a grid parameter (a replay
 # of every stroke each), each followed by its Gauss-Newton step, until a step moves no
@@ -198,7 +198,7 @@ def on_own_model(best: Fit, none: Fit, strokes, blocks, prm, m: Model, fidelity:
 def standing_out(regs: list[Region], linear: dict[tuple[str, str], float], tolerance_of
                  ) -> list[Region]:
     """The regions of ``regs`` that stand out above the ``linear`` floors and, if any
-    does, above the tolerance floor too (``tolerance_of()``: a dozen replays, so only
+    does, above the tolerance floor too (``tolerance_of()``: six replays of every stroke, so only
     measured when it can change the answer)."""
     left = structure(regs, Z_STRUCTURE, SHARE_STRUCTURE, linear)
     return structure(left, Z_STRUCTURE, SHARE_STRUCTURE, tolerance_of()) if left else left
