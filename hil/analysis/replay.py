@@ -126,8 +126,8 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
     f = s.rec["force_n"]
     v = s.rec["vdc_v"]
     v_prev = np.concatenate([s.rec["vdc_start_v"], v[:-1]])
-    out = {k: np.empty(f.size)
-           for k in (*SIGNALS, "v_dem_v", "speed_demand_rpm", "vdc_v", "rod_gap_mm")}
+    out = {k: np.empty(f.size) for k in (*SIGNALS, "v_dem_v", "speed_demand_rpm", "vdc_v")}
+    play = np.empty(f.size)  # rod beyond the nut [mm]: the backlash's, if on
     out["phase_current_a"] = np.empty((f.size, 3))
     drive = np.empty(f.size, dtype=object)
     names = {L.DRIVE_OFF: "OFF", L.DRIVE_GROUNDED: "GROUNDED", L.DRIVE_CDM: "CDM"}
@@ -151,14 +151,13 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
         out["v_dem_v"][i] = row[L.R_VDEM]
         out["speed_demand_rpm"][i] = row[L.R_WDEM_RPM]
         out["vdc_v"][i] = u[L.U_VDC]
-        out["rod_gap_mm"][i] = row[L.R_XROD_MM] - row[L.R_X_MM]  # the backlash's, if on
+        play[i] = row[L.R_XROD_MM] - row[L.R_X_MM]
         out["phase_current_a"][i] = row[L.R_IA], row[L.R_IB], row[L.R_IC]
         drive[i] = names.get(float(row[L.R_DRIVE]), "OFF")
     out["drive_mode"] = drive
     # The LVDT, as the bench reads it (the load cylinder's piston): the ACU's position, the
     # rod beyond the model's backlash, and the load cell's compliance under the force.
-    out["rod_position_mm"] = (out["position_mm"] + out.pop("rod_gap_mm")
-                              + f / float(plant.p[L.P_KLC]) * 1e3)
+    out["rod_position_mm"] = out["position_mm"] + play + f / float(plant.p[L.P_KLC]) * 1e3
     return out
 
 

@@ -7,7 +7,8 @@ with a changed actuator: a 2 % higher ``eta_0`` moves the Grounded/CDM pulsing o
 extension, and its block averages move with it. Measured on synthetic six-case data with
 nothing hidden (seed 2): the power balance of that stroke exceeded the model by 4.5 W
 (z = 8.5) over a linear floor of 3.8 W, and the workflow said ``unexplained``. The same
-region in six replays of the nominal model with random +-3 % errors: 0.9-4.7 W.
+region in six replays of the nominal model with random +-3 % errors: up to 4.7 W (rms
+3.8 W).
 
 So the workflow replays the recorded strokes (their measured inputs) through
 :data:`DRAWS` actuators drawn within the tolerance, treats each replay as a record,
@@ -63,4 +64,3 @@ def tolerance_floor(strokes, prm, fidelity: str, m: Model, err: BalanceError,
             means.setdefault((g.balance, g.name), []).append(g.mean)
     return {key: max(float(np.max(np.abs(v))), SPREAD * float(np.sqrt(np.mean(np.square(v)))))
             for key, v in means.items()}
-

@@ -8,6 +8,7 @@ adds the model file, the re-simulation and the report.
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field, replace
 
@@ -35,13 +36,6 @@ from hil.analysis.records import RecordedStroke
 # first-order terms leave the record unexplained (each costs a replay of every stroke,
 # and six more when structure stands above the linear floors).
 OWN_MODEL_MAX = 3
-# Comparisons with the replayed model for an effect without a grid parameter (a replay
-# of every stroke each), each followed by its Gauss-Newton step, until a step moves no
-# coefficient by STEP_TOLERANCE. One: the others' cost (~4 s each) was not measured to
-# buy anything yet.
-GAUSS_NEWTON_STEPS = 1
-STEP_TOLERANCE = 0.05
-
 
 class DiscrepancyError(ValueError):
     """The data cannot be analysed (no usable stroke, a needed signal missing)."""
@@ -155,51 +149,46 @@ def on_own_model(best: Fit, none: Fit, strokes, blocks, prm, m: Model, fidelity:
     Updates ``best`` in place: ``score_own`` and ``explained_own`` (the held-out score,
     and the share of the nominal model's held-out disagreement, where the effect acts,
     that this comparison removes) and, for an effect without a grid parameter, its
-    coefficients by the refit's steps (Gauss-Newton on the replayed model, up to
-    :data:`GAUSS_NEWTON_STEPS`). Returns the regions that still stand out,
-    over that model's own floors: its balances' error and its tolerance floor (an
-    actuator with the effect varies around it, not around the nominal one: a 70 K hotter
-    winding makes the pulsing's braking power twice as sensitive to +-3 % of the others,
-    measured on six-case seed 1: 12.6 W of floor against 5.5 W)."""
+    coefficients by the refit's step (one Gauss-Newton step on the replayed model).
+    Returns the regions that still stand out, over that model's own floors: its
+    balances' error and its tolerance floor (an actuator with the effect varies around
+    it, not around the nominal one: a 70 K hotter winding makes the pulsing's braking
+    power twice as sensitive to +-3 % of the others, measured on six-case seed 1 before
+    the balances carried the effect's terms: 12.6 W of floor against 5.5 W)."""
     cand = CANDIDATES[best.candidate]
-    for _ in range(1 if cand.grid else GAUSS_NEWTON_STEPS):
-        at = replace(best, coefficients=dict(best.coefficients))  # this step's model
-        prm_at = with_fit(prm, at)
+    prm_best = with_fit(prm, best)
+    at = dict(best.coefficients)  # the replayed model's values (best's move below)
 
-        def balances(rows: dict[str, Rows], at: Fit = at) -> dict[str, Rows]:
-            # The balances with the effect's terms in them, at its fitted values: their
-            # error on the effect's replay is then only the equations' (the smooth basis
-            # need not carry the effect: a backdrive ratio acts on aiding blocks only).
-            return {b: replace(r, residual=r.residual - fitter.effect_part(at, cand, r))
-                    for b, r in rows.items()}
+    def balances(rows: dict[str, Rows]) -> dict[str, Rows]:
+        # The balances with the effect's terms in them, at its fitted values: their
+        # error on the effect's replay is then only the equations' (the smooth basis
+        # need not carry the effect: a backdrive ratio acts on aiding blocks only).
+        fitted = replace(best, coefficients=at)
+        return {b: replace(r, residual=r.residual - fitter.effect_part(fitted, cand, r))
+                for b, r in rows.items()}
 
-        err, _, own = balance_error(strokes, prm_at, fidelity, m, balances)
-        again = Fitter(err.correct(balances(all_rows(m, blocks))), fitter.tolerance,
-                       fitter.heldout)
-        again.sigma, again.eff = fitter.sigma, fitter.eff  # the same noise as every one
-        refit = again.fit(cand)
-        if cand.grid:
-            break
-        moved = False
-        for (t, lo, hi) in zip(cand.terms, cand.lower, cand.upper, strict=True):
-            x = min(max(at.coefficients.get(t, 0.0) + refit.coefficients.get(t, 0.0), lo), hi)
-            moved |= abs(x - at.coefficients.get(t, 0.0)) > STEP_TOLERANCE * max(abs(x), 1e-12)
-            best.coefficients[t] = x
-        if not moved:
-            break
+    err, _, own = balance_error(strokes, prm_best, fidelity, m, balances)
+    again = Fitter(err.correct(balances(all_rows(m, blocks))), fitter.tolerance,
+                   fitter.heldout)
+    again.sigma, again.eff = fitter.sigma, fitter.eff  # the same noise as every candidate
+    refit = again.fit(cand)
+    if not cand.grid:  # a grid's terms are per value: no step to add
+        for t, lo, hi in zip(cand.terms, cand.lower, cand.upper, strict=True):
+            best.coefficients[t] = min(max(at.get(t, 0.0) + refit.coefficients.get(t, 0.0),
+                                           lo), hi)
     best.score_own = refit.score_heldout
     best.explained_own = explained(replace(refit, support=best.support), none)
     regs = regions(again.rows, again.residuals(refit, cand), again.sigma, again.eff, labels)
     return standing_out(regs, floors(again.rows, labels, fitter.tolerance, own),
-                        lambda: tolerance_floor(strokes, prm_at, fidelity, m, err, again,
+                        lambda: tolerance_floor(strokes, prm_best, fidelity, m, err, again,
                                                 labels, fitter.tolerance, balances=balances))
 
 
 def standing_out(regs: list[Region], linear: dict[tuple[str, str], float], tolerance_of
                  ) -> list[Region]:
     """The regions of ``regs`` that stand out above the ``linear`` floors and, if any
-    does, above the tolerance floor too (``tolerance_of()``: six replays of every stroke, so only
-    measured when it can change the answer)."""
+    does, above the tolerance floor too (``tolerance_of()``: six replays of every
+    stroke, so only measured when it can change the answer)."""
     left = structure(regs, Z_STRUCTURE, SHARE_STRUCTURE, linear)
     return structure(left, Z_STRUCTURE, SHARE_STRUCTURE, tolerance_of()) if left else left
 
@@ -240,13 +229,8 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
     # Structure must stand above what the equations leave on the model, what the
     # tolerance moves linearly, and what an actuator within it leaves (replayed, once).
     linear = floors(fitter.rows, labels, tolerance, own)
-    tol: dict[tuple[str, str], float] = {}
-
-    def tolerance_of() -> dict[tuple[str, str], float]:
-        if not tol:
-            tol.update(tolerance_floor(strokes, prm, fidelity, m, err, fitter, labels,
-                                       tolerance))
-        return tol
+    tolerance_of = functools.cache(lambda: tolerance_floor(strokes, prm, fidelity, m, err,
+                                                           fitter, labels, tolerance))
 
     remaining: dict[str, list[Region]] = {}
     all_regions: list[Region] = []
@@ -271,5 +255,5 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
     return Identification(verdict, fits, all_regions, strokes, blocks, held, replays,
                           fitter.rows, err, found,
                           {"balances_s": t1 - t0, "nominal_replay_s": t2 - t1,
-                           "fit_s": t_fit - t2, "tolerance_floor_s": t_floor - t_fit,
-                           "structure_s": t3 - t_floor})
+                           "fit_s": t_fit - t2, "structure_s": t_floor - t_fit,
+                           "own_models_s": t3 - t_floor})
