@@ -174,3 +174,29 @@ def test_chunked_advance_equals_one_call(prm):
         rows = [plant.advance(chunk) for _ in range(round(0.2 / chunk))]
         runs.append(np.concatenate(rows))
     assert np.array_equal(runs[0], runs[1]) and np.array_equal(runs[0], runs[2])
+
+
+@pytest.mark.parametrize("fidelity", ["averaged", "switching"])
+def test_ticks_in_one_call_equal_one_call_per_tick(prm, fidelity):
+    """The replay runs a stroke's recorded inputs through ``advance_each`` (one compiled
+    loop); the bench sets the inputs and advances one tick at a time. Same arithmetic:
+    every sample identical, with the load force and bus voltage changing each tick."""
+    from sim_targets.ema import Plant
+
+    n = 300
+    rng = np.random.default_rng(7)
+    f = -4000.0 + 500.0 * rng.standard_normal(n)
+    v = 28.0 + 0.5 * rng.standard_normal(n)
+    one, each = Plant(prm, fidelity), Plant(prm, fidelity)
+    for plant in (one, each):
+        plant.set_inputs(vdc=28.0, f_ext=0.0, cmd=L.CMD_DOWN)
+    rows = []
+    for i in range(n):
+        one.set_inputs(f_ext=f[i], vdc=v[i])
+        rows.append(one.advance(1e-3))
+    u = np.repeat(each.u[None, :], n, axis=0)
+    u[:, L.U_FEXT], u[:, L.U_VDC] = f, v
+    got = each.advance_each(1e-3, u)
+    assert np.array_equal(np.concatenate(rows), got)
+    assert np.array_equal(one.x, each.x) and np.array_equal(one.u, each.u)
+    assert abs(got[-1, L.R_X_MM]) > 1.0  # it moved: a stroke, not a plant at rest

@@ -126,34 +126,28 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
     f = s.rec["force_n"]
     v = s.rec["vdc_v"]
     v_prev = np.concatenate([s.rec["vdc_start_v"], v[:-1]])
-    out = {k: np.empty(f.size) for k in (*SIGNALS, "v_dem_v", "speed_demand_rpm", "vdc_v")}
-    play = np.empty(f.size)  # rod beyond the nut [mm]: the backlash's, if on
-    out["phase_current_a"] = np.empty((f.size, 3))
-    drive = np.empty(f.size, dtype=object)
+    # The tick ending at t[i]: the load cell's reading at t[i] is its average over that
+    # tick (an integrating ADC), so it is exactly the impulse the rod took; the bus
+    # voltage as the ACU last reported it. The move request reaches the ACU at the end of
+    # the first tick after the command (the peer takes CAN frames in after each tick):
+    # the first tick runs without it.
+    u_ticks = np.repeat(plant.u[None, :], f.size, axis=0)
+    u_ticks[:, L.U_FEXT] = f
+    u_ticks[:, L.U_VDC] = v_prev
+    u_ticks[:, L.U_CMD] = L.CMD_DOWN if ext else L.CMD_UP
+    u_ticks[:1, L.U_CMD] = L.CMD_HOLD
+    rows = plant.advance_each(tick, u_ticks)  # one row per tick (rec_every above)
+    # Like with like: the record holds what the ACU reports (its Hall count and its
+    # Hall-timed speed), so the model's ACU measurements are compared, not its truth.
+    cols = {"position_mm": L.R_XACU_MM, "speed_rpm": L.R_WMEAS_RPM,
+            "phase_current_arms": L.R_IRMS, "idc_a": L.R_IDC, "v_dem_v": L.R_VDEM,
+            "speed_demand_rpm": L.R_WDEM_RPM}
+    out = {k: rows[:, c].copy() for k, c in cols.items()}
+    out["vdc_v"] = v_prev.astype(float)
+    out["phase_current_a"] = rows[:, [L.R_IA, L.R_IB, L.R_IC]]
+    play = rows[:, L.R_XROD_MM] - rows[:, L.R_X_MM]  # rod beyond the nut [mm]: backlash's
     names = {L.DRIVE_OFF: "OFF", L.DRIVE_GROUNDED: "GROUNDED", L.DRIVE_CDM: "CDM"}
-    cmd = L.CMD_DOWN if ext else L.CMD_UP
-    for i in range(f.size):
-        # The tick ending at t[i]: the load cell's reading at t[i] is its average over
-        # that tick (an integrating ADC), so it is exactly the impulse the rod took; the
-        # bus voltage as the ACU last reported it.
-        u[L.U_FEXT] = f[i]
-        u[L.U_VDC] = v_prev[i]
-        # The move request reaches the ACU at the end of the first tick after the command
-        # (the peer takes CAN frames in after each tick): the first tick runs without it.
-        u[L.U_CMD] = cmd if i > 0 else L.CMD_HOLD
-        row = plant.advance(tick)[-1]
-        # Like with like: the record holds what the ACU reports (its Hall count and its
-        # Hall-timed speed), so the model's ACU measurements are compared, not its truth.
-        out["position_mm"][i] = row[L.R_XACU_MM]
-        out["speed_rpm"][i] = row[L.R_WMEAS_RPM]
-        out["phase_current_arms"][i] = row[L.R_IRMS]
-        out["idc_a"][i] = row[L.R_IDC]
-        out["v_dem_v"][i] = row[L.R_VDEM]
-        out["speed_demand_rpm"][i] = row[L.R_WDEM_RPM]
-        out["vdc_v"][i] = u[L.U_VDC]
-        play[i] = row[L.R_XROD_MM] - row[L.R_X_MM]
-        out["phase_current_a"][i] = row[L.R_IA], row[L.R_IB], row[L.R_IC]
-        drive[i] = names.get(float(row[L.R_DRIVE]), "OFF")
+    drive = np.array([names.get(d, "OFF") for d in rows[:, L.R_DRIVE].tolist()], dtype=object)
     out["drive_mode"] = drive
     # The LVDT, as the bench reads it (the load cylinder's piston): the ACU's position, the
     # rod beyond the model's backlash, and the load cell's compliance under the force.

@@ -84,8 +84,8 @@ class Plant:
         """Integrate ``seconds`` (rounded to whole grid steps); return new record rows."""
         n = int(round(seconds / self.h))
         rec = np.empty((n // self.rec_every + 1, L.N_REC))
-        rows = advance(self.x, self.p, self.tab, self.u, n, rec, self.rec_every, 0,
-                       self.fidelity == "averaged")
+        rows = advance(self.x, self.p, self.tab, self.u[None, :], n, rec, self.rec_every,
+                       0, self.fidelity == "averaged")
         return rec[:rows]
 
     def advance_last(self, seconds: float) -> np.ndarray:
@@ -95,11 +95,27 @@ class Plant:
         buf = self._last_buf
         if buf is None or buf.shape[0] != n // self.rec_every + 1:
             buf = self._last_buf = np.empty((n // self.rec_every + 1, L.N_REC))
-        rows = advance(self.x, self.p, self.tab, self.u, n, buf, self.rec_every, 0,
-                       self.fidelity == "averaged")
+        rows = advance(self.x, self.p, self.tab, self.u[None, :], n, buf, self.rec_every,
+                       0, self.fidelity == "averaged")
         if rows == 0:
             raise ValueError(f"advance_last({seconds!r}): no record row in {n} steps")
         return buf[rows - 1].copy()
+
+    def advance_each(self, tick: float, u_ticks: np.ndarray) -> np.ndarray:
+        """Run one tick of ``tick`` [s] per row of ``u_ticks`` (shape (n, layout.N_INPUT):
+        each tick's inputs) in one compiled loop; return the record rows of all ticks (one
+        per tick when ``rec_every`` is the tick's steps). The same arithmetic as setting
+        ``self.u`` and calling ``advance(tick)`` once per row; ``self.u`` ends as the
+        last row."""
+        n = int(round(tick / self.h))
+        u_ticks = np.ascontiguousarray(u_ticks, dtype=np.float64)
+        if u_ticks.shape[0] == 0:
+            return np.empty((0, L.N_REC))
+        rec = np.empty((u_ticks.shape[0] * (n // self.rec_every + 1), L.N_REC))
+        rows = advance(self.x, self.p, self.tab, u_ticks, n, rec, self.rec_every, 0,
+                       self.fidelity == "averaged")
+        self.u[:] = u_ticks[-1]
+        return rec[:rows]
 
     def energy(self) -> dict[str, float]:
         """Energy accounts since t = 0 [J] and the balance residual."""
