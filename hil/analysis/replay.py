@@ -146,8 +146,10 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
     out["vdc_v"] = v_prev.astype(float)
     out["phase_current_a"] = rows[:, [L.R_IA, L.R_IB, L.R_IC]]
     play = rows[:, L.R_XROD_MM] - rows[:, L.R_X_MM]  # rod beyond the nut [mm]: backlash's
-    names = {L.DRIVE_OFF: "OFF", L.DRIVE_GROUNDED: "GROUNDED", L.DRIVE_CDM: "CDM"}
-    drive = np.array([names.get(d, "OFF") for d in rows[:, L.R_DRIVE].tolist()], dtype=object)
+    codes = rows[:, L.R_DRIVE]
+    drive = np.full(f.size, "OFF", dtype=object)
+    drive[codes == L.DRIVE_GROUNDED] = "GROUNDED"
+    drive[codes == L.DRIVE_CDM] = "CDM"
     out["drive_mode"] = drive
     # The LVDT, as the bench reads it (the load cylinder's piston): the ACU's position, the
     # rod beyond the model's backlash, and the load cell's compliance under the force.

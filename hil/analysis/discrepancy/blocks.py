@@ -141,13 +141,16 @@ def _supply_windows(s: RecordedStroke, window_s: float = 0.1) -> dict[str, np.nd
     out = {"t": [], "v_supply": [], "i_supply": [], "vdc": [], "idc": []}
     if not sup or sup.get("t_s") is None or sup["t_s"].size == 0:
         return {k: np.zeros(0) for k in out}
-    for ts, v, i in zip(sup["t_s"], sup["voltage_v"], sup["current_a"], strict=True):
-        sel = (s.t > ts - window_s) & (s.t <= ts)
-        if sel.sum() < 0.8 * window_s / 1e-3 or not (math.isfinite(v) and math.isfinite(i)):
+    # The ticks in (ts - window_s, ts] of each readback, by bisection of the sorted ticks.
+    lo = np.searchsorted(s.t, sup["t_s"] - window_s, side="right")
+    hi = np.searchsorted(s.t, sup["t_s"], side="right")
+    for ts, v, i, a, b in zip(sup["t_s"], sup["voltage_v"], sup["current_a"], lo, hi,
+                              strict=True):
+        if b - a < 0.8 * window_s / 1e-3 or not (math.isfinite(v) and math.isfinite(i)):
             continue
         out["t"].append(ts - s.t_cmd)
         out["v_supply"].append(v)
         out["i_supply"].append(i)
-        out["vdc"].append(float(np.mean(s.rec["vdc_v"][sel])))
-        out["idc"].append(float(np.mean(s.rec["idc_a"][sel])))
+        out["vdc"].append(float(np.mean(s.rec["vdc_v"][a:b])))
+        out["idc"].append(float(np.mean(s.rec["idc_a"][a:b])))
     return {k: np.asarray(v, dtype=float) for k, v in out.items()}

@@ -19,6 +19,8 @@ signal-level localisation, so it is run once and kept.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -116,6 +118,17 @@ def model_record(s: RecordedStroke, prm, fidelity: str
     return replace(s, rec=rec, drive=m["drive_mode"]), m
 
 
+def model_records(strokes: list[RecordedStroke], prm, fidelity: str
+                  ) -> list[tuple[RecordedStroke, dict[str, np.ndarray]]]:
+    """:func:`model_record` of every stroke, in threads: the compiled kernel lets go of
+    the GIL, so the strokes' replays share the cores (results as in order, one by one:
+    each stroke's plant is its own)."""
+    if len(strokes) < 2:
+        return [model_record(s, prm, fidelity) for s in strokes]
+    with ThreadPoolExecutor(max_workers=min(len(strokes), os.cpu_count() or 1)) as ex:
+        return list(ex.map(lambda s: model_record(s, prm, fidelity), strokes))
+
+
 def frame_held(values: np.ndarray, frames: np.ndarray) -> np.ndarray:
     """``values`` as a frame at each of ``frames`` reports them: the mean over the
     ``BLOCK_TICKS`` ticks before it, held until the next frame."""
@@ -123,8 +136,9 @@ def frame_held(values: np.ndarray, frames: np.ndarray) -> np.ndarray:
     if frames.size == 0:
         return out
     csum = np.concatenate([[0.0], np.cumsum(values)])
-    means = np.array([(csum[k + 1] - csum[max(k + 1 - BLOCK_TICKS, 0)])
-                      / max(1, min(BLOCK_TICKS, k + 1)) for k in frames])
+    ends = np.asarray(frames, dtype=np.int64) + 1
+    means = (csum[ends] - csum[np.maximum(ends - BLOCK_TICKS, 0)]) \
+        / np.maximum(1, np.minimum(BLOCK_TICKS, ends))
     idx = np.searchsorted(frames, np.arange(values.size), side="right") - 1
     ok = idx >= 0
     out[ok] = means[idx[ok]]

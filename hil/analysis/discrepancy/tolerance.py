@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from hil.analysis.discrepancy.blocks import stroke_blocks
-from hil.analysis.discrepancy.calibrate import BalanceError, model_record
+from hil.analysis.discrepancy.calibrate import BalanceError, model_records
 from hil.analysis.discrepancy.candidates import CANDIDATES
 from hil.analysis.discrepancy.fit import Fitter
 from hil.analysis.discrepancy.localise import regions
@@ -49,7 +49,7 @@ def tolerance_floor(strokes, prm, fidelity: str, m: Model, err: BalanceError,
     for k in range(draws):
         values, _ = draw(prm.values, 100.0 * tolerance, k, STREAM)
         actuator = prm.with_values(values)
-        pseudo = [model_record(s, actuator, fidelity)[0] for s in strokes]
+        pseudo = [ms for ms, _ in model_records(strokes, actuator, fidelity)]
         blocks = [stroke_blocks(s, m.rms_window_s) for s in pseudo]
         if any(b is None for b in blocks):  # a replay too short to block: no floor from it
             continue

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from hil.analysis.discrepancy.blocks import StrokeBlocks, stroke_blocks
-from hil.analysis.discrepancy.calibrate import BalanceError, fit_balance_error, model_record
+from hil.analysis.discrepancy.calibrate import BalanceError, fit_balance_error, model_records
 from hil.analysis.discrepancy.candidates import CANDIDATES, with_fit
 from hil.analysis.discrepancy.findings import Finding, findings
 from hil.analysis.discrepancy.fit import GRID_COLUMNS, Fit, Fitter
@@ -98,8 +98,7 @@ def balance_error(strokes: list[RecordedStroke], prm, fidelity: str, m: Model,
     by the model ``prm``; also the raw replays and the replay's rows with that error
     removed (what the equations leave on exact data)."""
     replays, model_blocks = [], []
-    for s in strokes:
-        ms, raw = model_record(s, prm, fidelity)
+    for ms, raw in model_records(strokes, prm, fidelity):
         replays.append(raw)
         model_blocks.append(stroke_blocks(ms, m.rms_window_s))
     # (a replay too short for blocks would shift the per-stroke regions of the floor by
