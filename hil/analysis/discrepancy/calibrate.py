@@ -35,6 +35,7 @@ BASIS = {
     "power": ("one", "w", "w2", "s2", "ws2", "f", "wf", "start"),
     "power_pulsing": ("one", "w", "w2", "s2", "ws2", "f", "wf", "start"),
     "voltage": ("one", "w", "i", "wi", "i2", "a"),
+    "torque": ("one", "w", "i", "wi", "i2", "a", "start"),
     "supply": ("one",),
     "rod": ("one", "f"),
 }

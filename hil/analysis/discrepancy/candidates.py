@@ -88,8 +88,9 @@ CANDIDATES: dict[str, Candidate] = {c.name: c for c in (
 
 # Nuisance terms: the nominal parameters re-calibrated within their tolerance, a relative
 # change per unit coefficient (the offsets are in the balance's own unit).
-NUISANCE_RELATIVE = ("nuisance:R", "nuisance:ke", "nuisance:L", "nuisance:Tc", "nuisance:B",
-                     "nuisance:eta0", "nuisance:eta_inf", "nuisance:sigma_f", "nuisance:J")
+NUISANCE_RELATIVE = ("nuisance:R", "nuisance:ke", "nuisance:kt", "nuisance:L", "nuisance:Tc",
+                     "nuisance:B", "nuisance:eta0", "nuisance:eta_inf", "nuisance:sigma_f",
+                     "nuisance:J")
 # No prior: a calibration offset is free (a per-balance offset; the DC-current sensor's)
 NUISANCE_OFFSETS = {"nuisance:offset": 1.0, "nuisance:idc_offset": 1.0}
 

@@ -22,13 +22,16 @@ from sim_targets.ema.signatures import RESOLUTION
 WHAT = {"power": "DC power into the bridge",
         "power_pulsing": "DC power into the bridge (Grounded/CDM pulsing)",
         "voltage": "the CDM voltage demand",
+        "torque": "the torque of the measured current (CDM)",
         "supply": "the supply's voltage over the ACU's", "rod": "the LVDT over the ACU's position"}
 # The resolution floor of each balance, from the signature table's (its unit; power: per
 # volt of bus, a DC current).
 RESOLUTION_OF = {"power": RESOLUTION["i_dc"], "power_pulsing": RESOLUTION["i_dc"],
                  "voltage": RESOLUTION["v_dem"], "supply": RESOLUTION["v_drop"],
+                 # the rms current's, as a torque at the data sheet's 2 ke = 0.024 N m/A
+                 "torque": RESOLUTION["i_rms"] * 0.024,
                  "rod": RESOLUTION["x_gap"] * 1e-3}
-UNIT_SCALE = {"W": (1.0, "W"), "V": (1.0, "V"), "m": (1e3, "mm")}
+UNIT_SCALE = {"W": (1.0, "W"), "V": (1.0, "V"), "m": (1e3, "mm"), "N m": (1.0, "N m")}
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The model's balances evaluated on recorded blocks, and the named terms that change them.
 
-Four balances, each an equation of the EMA model with every state taken from the record
+Five balances, each an equation of the EMA model with every state taken from the record
 (an equation error: nothing is integrated, so the extension's limit cycle cannot drift
 it):
 
@@ -15,6 +15,11 @@ it):
     +-I) and the last term the commutation (overlap) drop of a six-step drive: while the
     outgoing phase's current decays through its diode, the pair sees less than the bus
     (measured on the nominal model: 0.99 of (3/pi), the rest of the residual 0.23 V rms).
+``torque``
+    In continuous CDM while motoring, the pair's torque from the measured current ``2 ke
+    I`` = the shaft's need ``sign(w) (J w' + T_fric(w) - T_load(F, w))``: the power
+    balance's mechanical side without the factor ``|w|``, so a torque at low speed (a
+    retraction's start, where the lock holds) is seen at its full size.
 ``supply``
     The supply's readback minus the ACU's bus voltage (100 ms windows) = 0: the model
     has no wiring between them.
@@ -39,7 +44,8 @@ import numpy as np
 from hil.analysis.discrepancy.blocks import RPM, StrokeBlocks
 from sim_targets.ema.effect_physics import ALPHA_CU, BETA_NDFEB, W_REF_IRON, W_STRIBECK
 
-BALANCES = {"power": "W", "power_pulsing": "W", "voltage": "V", "supply": "V", "rod": "m"}
+BALANCES = {"power": "W", "power_pulsing": "W", "voltage": "V", "torque": "N m", "supply": "V",
+            "rod": "m"}
 # The effects' constants, from the one place the plant takes them (one source of truth):
 # copper's and NdFeB's temperature coefficients [1/K], the iron-loss reference speed and
 # the breakaway's Stribeck speed [rad/s].
@@ -212,6 +218,57 @@ def voltage_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
     return _stack("voltage", out, m)
 
 
+def torque_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
+    """The torque balance's rows: continuous CDM (this block and the one before), motoring
+    (as the voltage balance's), every torque signed along the motion. The mechanical
+    terms are the power balance's divided by ``|w|``; the electrical ones (R, the
+    inverter's drop, the winding's temperature, the DC-current offset) are not in it."""
+    out = []
+    for k, b in enumerate(blocks):
+        continuous = (b.cdm >= 1.0) & np.concatenate([[False], b.cdm[:-1] >= 1.0])
+        sel = (continuous & b.moving & (b.p_dc > P_MOTORING_W) & (np.abs(b.w) > 100 * RPM)
+               & np.isfinite(b.s2))
+        w, dw, f = b.w[sel], b.dw[sel], b.force[sel]
+        sgn = np.sign(w)
+        i = np.sqrt(b.s2[sel] / 2.0)
+        eta = m.eta(f)
+        model = sgn * (m.j * dw + friction_torque(m, w) - load_torque(m, w, f, eta))
+        t_ideal = m.kx * f
+        aiding = t_ideal * w > 0.0
+        deta_d0 = np.exp(-np.abs(f) / m.sigma_f)
+        # d(-sgn T_load)/d eta: aiding -sgn t_ideal; opposing +sgn t_ideal / eta^2
+        dt_deta = np.where(aiding, -sgn * t_ideal, sgn * t_ideal / eta**2)
+        cols = {
+            # the gain from the rms current to the pair's torque: 2 ke in an ideal
+            # six-step drive, its own coefficient here (the commutation's overlap and
+            # the meter's ripple change it, not the back-EMF the voltage balance reads)
+            "nuisance:kt": 2.0 * m.ke * i,
+            "nuisance:Tc": m.tc * np.abs(np.clip(w / m.w_stiction, -1, 1)),
+            "nuisance:B": m.b * np.abs(w),
+            "nuisance:eta0": m.eta0 * dt_deta * deta_d0,
+            "nuisance:eta_inf": m.eta_inf * dt_deta * (1.0 - deta_d0),
+            "nuisance:sigma_f": dt_deta * (m.eta0 - m.eta_inf) * deta_d0 * np.abs(f)
+            / m.sigma_f,
+            "nuisance:J": m.j * dw * sgn,
+            # effects (one unit of each coefficient). A hotter magnet lowers the torque
+            # per ampere: the record then needs more current than the model, and ke
+            # stands on the measured side here, hence the sign.
+            "magnet_temperature:dT": -2.0 * m.ke * BETA_NDFEB * i,
+            # the mechanical ones: the power balance's over |w|
+            "friction:coulomb_nm": np.abs(np.clip(w / m.w_stiction, -1, 1)),
+            "friction:viscous_nms": np.abs(w),
+            "friction:breakaway_nm": np.exp(-(w / W_STRIBECK) ** 2),
+            "backdrive_efficiency:dratio": np.where(aiding, -sgn * t_ideal * eta, 0.0),
+            "iron_loss:hysteresis_w": np.full(w.size, 1.0 / W_REF),
+            "iron_loss:eddy_w": np.abs(w) / W_REF**2,
+        }
+        # The measured torque is the model's minus its need: a lock needs more current.
+        cols["lock:distance_m"] = np.where(b.direction < 0, m.stroke - b.x[sel], np.inf)
+        cols["lock:drive"] = np.where(b.direction < 0, m.kx / eta, 0.0)
+        out.append((k, b, sel, 2.0 * m.ke * i - model, cols))
+    return _stack("torque", out, m)
+
+
 def supply_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
     res, stroke, t, cols, feats = [], [], [], [], []
     for k, b in enumerate(blocks):
@@ -276,7 +333,8 @@ def all_rows(m: Model, blocks: list[StrokeBlocks]) -> dict[str, Rows]:
     pulsing = power.features["grounded"] > 0.0
     return {"power": subset(power, ~pulsing), "power_pulsing": subset(power, pulsing,
                                                                       "power_pulsing"),
-            "voltage": voltage_rows(m, blocks), "supply": supply_rows(m, blocks),
+            "voltage": voltage_rows(m, blocks), "torque": torque_rows(m, blocks),
+            "supply": supply_rows(m, blocks),
             "rod": rod_rows(m, blocks)}
 
 

@@ -1,0 +1,56 @@
+"""The discrepancy workflow's balances on the model's own replays: each closes on the
+model it is written from, and an effect shows in it with its sign and size."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def retraction_rows(nominal_log, prm):
+    """The torque balance of the nominal case's retraction replayed by the nominal model
+    and by the model with a 600 N lock (travel 4 mm), both corrected by the nominal
+    replay's own balance error."""
+    from hil.analysis.discrepancy.blocks import stroke_blocks
+    from hil.analysis.discrepancy.calibrate import fit_balance_error, model_record
+    from hil.analysis.discrepancy.terms import Model, all_rows
+    from hil.analysis.records import recorded_strokes
+
+    (retract,) = [s for s in recorded_strokes(nominal_log)[0] if s.direction == "retract"]
+    m = Model.from_params(prm)
+
+    def rows(p):
+        return all_rows(m, [stroke_blocks(model_record(retract, p, "averaged")[0],
+                                          m.rms_window_s)])
+
+    nominal = rows(prm)
+    err = fit_balance_error(nominal)
+    locked = rows(prm.with_values({("effect_lock", "unlock_force_n"): 600.0}))
+    return err.correct(nominal)["torque"], err.correct(locked)["torque"]
+
+
+def test_the_torque_balance_closes_on_the_nominal_model(retraction_rows):
+    nominal, _ = retraction_rows
+    assert nominal.n > 300  # continuous-CDM motoring blocks of one retraction
+    # [N m]: against ~0.15 N m of shaft torque on the plateau (2 ke x ~6 A)
+    assert np.sqrt(np.mean(nominal.residual ** 2)) < 0.01
+
+
+def test_a_lock_shows_in_the_torque_balance_at_the_retraction_start(retraction_rows):
+    """The latch needs k_x F / eta more torque over its travel: the record's current
+    exceeds the model's need there, by the lock column times the unlock force, and
+    nowhere else. Approximate, and low: a block-mean equation over the speed ramp, on the
+    ACU's rms meter, which lags the current's rise over the latch's first 0.5 mm (tick
+    by tick with the true currents the torque is 75-100 % of k_x F / eta there). The
+    force read back is measured 378 N for 600 N on this retraction, 467 N on six-case
+    seed 0's two first retractions; the bounds hold the sign and the order."""
+    from hil.analysis.discrepancy.terms import lock_column
+
+    _, locked = retraction_rows
+    col = lock_column(locked, 4.0)
+    near = col > 0.0
+    assert near.sum() >= 10
+    force = float(col[near] @ locked.residual[near] / (col[near] @ col[near]))
+    assert 600.0 * 0.5 < force < 600.0 * 1.2
+    assert abs(np.mean(locked.residual[~near])) < 0.002  # [N m]: the rest of the stroke
