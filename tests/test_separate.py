@@ -116,3 +116,19 @@ def test_a_strong_signal_level_finding_rules_out_none():
     v = judge(fits, quiet, [finding(25.9)])
     assert v.verdict == "unexplained" and v.findings[0].where.startswith("retraction start")
     assert "z = 25.9" in v.reason
+
+
+def test_a_look_alike_pair_is_ambiguous_within_the_rival_share():
+    """Friction and an iron loss are one torque form at the shaft: a 5 % lead (a hidden
+    friction scored as an iron loss by that much, six-case seed 2) names neither; two
+    effects of different forms 5 % apart are told apart."""
+    clean = {"none": LEFT, "friction": [], "iron_loss": [], "winding_temperature": []}
+    fits = {"none": _fit("none", 0.0), "iron_loss": _fit("iron_loss", -2043.0),
+            "friction": _fit("friction", -1935.0)}
+    v = judge(fits, clean)
+    assert v.verdict == "ambiguous" and set(v.rivals) == {"friction", "iron_loss"}, v.reason
+    fits["friction"] = _fit("friction", -1800.0)  # 12 % behind: the iron loss is named
+    assert judge(fits, clean).effect == "iron_loss"
+    fits = {"none": _fit("none", 0.0), "iron_loss": _fit("iron_loss", -2043.0),
+            "winding_temperature": _fit("winding_temperature", -1935.0)}
+    assert judge(fits, clean).effect == "iron_loss"

@@ -145,6 +145,12 @@ def _features(b: StrokeBlocks, sel: np.ndarray, m: Model) -> dict[str, np.ndarra
     }
 
 
+def continuous_cdm(b: StrokeBlocks) -> np.ndarray:
+    """Blocks in CDM throughout, after a block in CDM throughout (no mode change in or
+    just before them: the voltage and torque balances hold there)."""
+    return (b.cdm >= 1.0) & np.concatenate([[False], b.cdm[:-1] >= 1.0])
+
+
 def power_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
     out = []
     for k, b in enumerate(blocks):
@@ -194,7 +200,7 @@ def power_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
 def voltage_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
     out = []
     for k, b in enumerate(blocks):
-        continuous = (b.cdm >= 1.0) & np.concatenate([[False], b.cdm[:-1] >= 1.0])
+        continuous = continuous_cdm(b)
         # Not where V_dem reaches the bus (the applied voltage is then the bus voltage as
         # the ACU measures it: the balance would be about the bus sensor's offset, not
         # the motor).
@@ -225,7 +231,7 @@ def torque_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
     inverter's drop, the winding's temperature, the DC-current offset) are not in it."""
     out = []
     for k, b in enumerate(blocks):
-        continuous = (b.cdm >= 1.0) & np.concatenate([[False], b.cdm[:-1] >= 1.0])
+        continuous = continuous_cdm(b)
         sel = (continuous & b.moving & (b.p_dc > P_MOTORING_W) & (np.abs(b.w) > 100 * RPM)
                & np.isfinite(b.s2))
         w, dw, f = b.w[sel], b.dw[sel], b.force[sel]

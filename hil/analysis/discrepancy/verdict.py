@@ -51,6 +51,13 @@ AMBIGUOUS_SHARE = 0.05  # ...nor closer than this share of the best one's gain
 # but leaves the drop's threshold (0.37 V of V_dem below 5 A, z = 44); the inverter
 # drop leaves nothing. Neither is named; the separating plan decides.
 RIVAL_SHARE = 0.10
+# Pairs of the library with one form in every balance (docs/effects.md's signature table:
+# friction's Coulomb and viscous torques and an iron loss's hysteresis and eddy torques are
+# both ``c sat(w) + b w`` at the shaft, told apart only by an ambient temperature). Their
+# scores differ by what each one's extra shape fits of the noise: on six-case logs with
+# either hidden (seeds 0-2), 1-7 % of the gain, and either way round (a hidden friction
+# was named iron_loss at 5.3 %). Within RIVAL_SHARE of each other they are ambiguous.
+LOOK_ALIKE = (frozenset({"friction", "iron_loss"}),)
 EXPLAINED_MIN = 0.3  # share of the held-out mean square an effect must remove
 Z_STRUCTURE = 8.0  # a region this many standard errors off is systematic...
 SHARE_STRUCTURE = 0.5  # ...if its mean is also this large a share of the noise level
@@ -166,13 +173,18 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=()
                               "disagreement but not all of it: the regions below still "
                               "stand out")
     margin = max(AMBIGUOUS_MARGIN, AMBIGUOUS_SHARE * gain)
+
+    def band(f: Fit) -> float:
+        alike = frozenset({f.candidate, best.candidate}) in LOOK_ALIKE
+        return max(margin, RIVAL_SHARE * gain) if alike else margin
+
     rivals = [f.candidate for f in effects
-              if f.score - best.score < margin and (f is best or not nested(f, best))
+              if f.score - best.score < band(f) and (f is best or not nested(f, best))
               and explained(f, none) >= EXPLAINED_MIN and not remaining.get(f.candidate)]
     if len(rivals) > 1:
         return Verdict("ambiguous", None, ranked, rivals=rivals,
                        reason=f"{' and '.join(rivals)} explain the record equally well "
-                              f"(within {margin:.0f} of score)")
+                              f"(within {max(band(fits[r]) for r in rivals):.0f} of score)")
     return Verdict("effect", best.candidate, ranked,
                    reason=f"{best.candidate} gains {gain:.0f} of score over the nominal "
                           f"model on held-out strokes, explains {100 * share:.0f} % of the "
