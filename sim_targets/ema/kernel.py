@@ -72,7 +72,7 @@ from .record import close_interval, write_row
 MAX_PIECES = 64
 
 
-@njit(cache=True, error_model="numpy", nogil=True)  # nogil: replays run in threads
+@njit(cache=True, error_model="numpy")
 def advance(x, p, tab, u_ticks, n_steps, rec, rec_every, rec_row, averaged):
     """For each row of ``u_ticks`` (one tick's inputs, layout.U_*), integrate ``n_steps``
     grid steps of ``p[L.P_H]``; write a record row every ``rec_every`` steps into ``rec``

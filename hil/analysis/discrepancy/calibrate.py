@@ -19,8 +19,6 @@ signal-level localisation, so it is run once and kept.
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -121,13 +119,11 @@ def model_record(s: RecordedStroke, prm, fidelity: str
 
 def model_records(strokes: list[RecordedStroke], prm, fidelity: str
                   ) -> list[tuple[RecordedStroke, dict[str, np.ndarray]]]:
-    """:func:`model_record` of every stroke, in threads: the compiled kernel lets go of
-    the GIL, so the strokes' replays share the cores (results as in order, one by one:
-    each stroke's plant is its own)."""
-    if len(strokes) < 2:
-        return [model_record(s, prm, fidelity) for s in strokes]
-    with ThreadPoolExecutor(max_workers=min(len(strokes), os.cpu_count() or 1)) as ex:
-        return list(ex.map(lambda s: model_record(s, prm, fidelity), strokes))
+    """:func:`model_record` of every stroke, in order. (Not in threads: the kernel keeps
+    the GIL. A kernel that lets go of it may hand the bench's real-time loop to one of
+    its threads, the supply monitor's, for as long as that thread runs: suspected, not
+    measured, when three real-time tests failed on a slow host with it.)"""
+    return [model_record(s, prm, fidelity) for s in strokes]
 
 
 def frame_held(values: np.ndarray, frames: np.ndarray) -> np.ndarray:
