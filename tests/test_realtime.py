@@ -6,6 +6,7 @@ virtual-time run sample for sample."""
 from __future__ import annotations
 
 import pytest
+from fake_time import FakeTime
 
 from hil.bench.execute import RunOutcome
 from hil.bench.loop import Loop, OverrunAbort
@@ -15,24 +16,6 @@ from hil.perf.scenario import sim_config, sim_session
 from hil.plans.criteria import Limit
 
 PERIOD = 1e-3
-
-
-class FakeTime:
-    """A wall clock the test moves: every reading costs 1 us (so that a spin on it ends),
-    a sleep passes exactly, and work costs what :meth:`spend` says."""
-
-    def __init__(self) -> None:
-        self.now = 1000.0
-
-    def clock(self) -> float:
-        self.now += 1e-6
-        return self.now
-
-    def sleep(self, seconds: float) -> None:
-        self.now += max(0.0, seconds)
-
-    def spend(self, seconds: float) -> None:
-        self.now += seconds
 
 
 def _session(tmp_path, pacing, ft: FakeTime | None, cost=lambda tick: 0.0):

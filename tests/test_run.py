@@ -18,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from fake_time import FakeTime, pace_runs_on_fake_time
 
 from hil.bench.config import load_bench
 from hil.bench.execute import execute
@@ -225,30 +226,27 @@ def _payloads(path):
 
 
 def test_virtual_and_realtime_pacing_give_identical_samples(tmp_path):
+    """The whole plan through ``execute``, real time on a clock of the test's own (ticks
+    cost a few us of it): every deadline is met, so every sample is the virtual run's.
+    tests/test_realtime.py shows late ticks and what they change."""
     plan = load_plan(_short_plan(tmp_path))
     v = execute(plan, sim_bench(), pacing="virtual", out_dir=tmp_path / "v")
-    # A loaded CI machine misses deadlines now and then; the world then advances by the
-    # time that really passed, so the samples are the same up to the first miss only.
     r = execute(plan, sim_bench(), pacing="realtime", out_dir=tmp_path / "r",
-                overrun_limit=10_000)
+                host_clock=FakeTime().host())
     assert not r.aborted and not v.aborted
     a, b = _payloads(v.log_path), _payloads(r.log_path)
     assert len(a) > 1000
-    first_miss = min((t for _, t, m in iter_messages(r.log_path, topics=("/loop/timing",))
-                      if m["missed"] > 0), default=math.inf)
     t0a, t0b = a[0][1], b[0][1]
-    same_b = [(x[0], x[1] - t0b, x[2]) for x in b if x[1] < first_miss]
-    same_a = [(x[0], x[1] - t0a, x[2]) for x in a[:len(same_b)]]
-    assert same_a == same_b and same_b  # the first tick is never late: it sets the grid
+    assert [(x[0], x[1] - t0a, x[2]) for x in a] == [(x[0], x[1] - t0b, x[2]) for x in b]
     tm, tv = r.timing, v.timing
-    if tm["missed_deadlines"] == 0:
-        assert len(same_b) == len(b) == len(a)  # every deadline met: the whole log
-    assert tm["ticks"] + tm["missed_deadlines"] == tm["slots"] >= tv["ticks"]
-    assert tm["lateness_p99_us"] >= tm["lateness_p50_us"] >= 0.0
+    assert tm["missed_deadlines"] == 0 and tm["overruns"] == 0
+    assert tm["ticks"] == tm["slots"] == tv["ticks"]
+    assert 0.0 < tm["lateness_p50_us"] <= tm["lateness_p99_us"] < 5.0  # clock readings
     assert tv["lateness_max_us"] == 0.0 and tv["missed_deadlines"] == 0  # no deadlines
 
 
-def test_realtime_run_reports_lateness_in_the_summary(tmp_path, capsys):
+def test_realtime_run_reports_lateness_in_the_summary(tmp_path, capsys, monkeypatch):
+    pace_runs_on_fake_time(monkeypatch)  # the CLI's real-time run, on the test's clock
     code = main(["run", str(_short_plan(tmp_path)), "--realtime", "--fidelity", "averaged",
                  "--out", str(tmp_path)])
     out = capsys.readouterr().out
@@ -264,10 +262,9 @@ def test_a_refused_rt_priority_is_reported_in_the_summary_and_the_log(tmp_path, 
     def refuse(pid, policy, param):
         raise PermissionError(1, "Operation not permitted")
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    pace_runs_on_fake_time(monkeypatch)  # a loaded machine's stalls play no part
     bench = tmp_path / "bench.toml"
-    # A loaded machine may overrun now and then: this test is about the scheduling only.
-    bench.write_text("[simulation]\nfidelity = 'averaged'\n"
-                     "[loop]\nrt_priority = 50\noverrun_limit = 100000\n")
+    bench.write_text("[simulation]\nfidelity = 'averaged'\n[loop]\nrt_priority = 50\n")
     code = main(["run", str(_short_plan(tmp_path)), "--realtime", "--bench", str(bench),
                  "--out", str(tmp_path / "logs")])
     out = capsys.readouterr().out
@@ -376,21 +373,6 @@ def test_sigterm_leaves_the_bench_safe_and_the_log_finished(tmp_path):
     assert "CV" not in tail["/supply"]["flags"] and tail["/supply"]["voltage_v"] < 27.0
     assert tail["/load/force"]["bypass_open"] and tail["/load/force"]["valve_cmd"] == 0.0
     assert tail["/ema/state"]["acu_mode"] in ("HALTED", "UP", "DOWN")  # braked
-
-
-class FakeTime:
-    """A clock and a sleep for the loop that the test moves: ticks cost what it says, and
-    every reading of the clock 1 us (so that a spin on it ends)."""
-
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def clock(self) -> float:
-        self.now += 1e-6
-        return self.now
-
-    def sleep(self, seconds: float) -> None:
-        self.now += max(0.0, seconds)
 
 
 def test_overruns_abort_the_realtime_loop():

@@ -3,7 +3,7 @@ the supply that does not answer OUT 0, and the declared interlocks' rules.
 
 Every verdict is read from the finished log (hil.logs.safety.safety_report), never from
 what the runner believes; nothing depends on the wall clock's speed: the overrun burst
-sleeps 3 ms in a 1 ms tick, which overruns on any machine.
+sleeps 3 ms in a 1 ms tick, on a clock of the test's own (tests/fake_time.py).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from fake_time import FakeTime
 
 from hil.bench.config import ConfigError, load_bench
 from hil.bench.execute import execute
@@ -79,18 +80,11 @@ def _problems(row: dict) -> list[str]:
 
 
 def overrun_run(folder):
-    """The overrun_burst case in real time. Real-time pacing is the one place where the
-    machine's own load is part of the test: a run that another interlock ended before
-    the burst began (a shared CI machine stalling the loop) says nothing about the
-    overrun trip, so it is run again, at most three times, and every such attempt is
-    printed."""
-    for attempt in range(3):
-        row = run_kind("overrun_burst", folder / f"attempt-{attempt}")
-        if row["detected_by"] == "loop-overrun" or not row["aborted"]:
-            return row
-        print(f"attempt {attempt}: ended before the burst by the machine's load: "
-              f"{row['aborted']}")
-    return row
+    """The overrun_burst case in real time, paced on the test's own clock: the burst's
+    3 ms in every 1 ms tick overruns on any machine, and nothing else is late (a loaded
+    machine's stalls, on the real clock, advance the world several ticks at once and let
+    the load run away into another interlock first)."""
+    return run_kind("overrun_burst", folder, host_clock=FakeTime().host())
 
 
 def test_the_fault_matrix_every_kind_detected_and_the_bench_made_safe(tmp_path):

@@ -126,11 +126,14 @@ class RunOutcome:
 @dataclass(frozen=True)
 class HostClock:
     """The host's clocks a run reads: ``wall_ns`` for the log's start time (every log time
-    is that plus the run time), ``perf`` [s] for the loop's lateness and compute times.
-    These are a virtual-time log's only wall-clock fields; a test injects fixed ones."""
+    is that plus the run time), ``perf`` [s] for the loop's lateness and compute times,
+    and ``sleep`` [s], the loop's wait (and the overrun burst fault's extra time).
+    These are a virtual-time log's only wall-clock fields; a test injects fixed ones, and
+    gives a real-time run a clock of its own so that the machine's speed plays no part."""
 
     wall_ns: Callable[[], int] = time.time_ns
     perf: Callable[[], float] = time.perf_counter
+    sleep: Callable[[float], None] = time.sleep
 
 
 def log_name(plan_name: str, now: float | None = None) -> str:
@@ -209,6 +212,7 @@ def execute(plan, cfg: BenchConfig, *, pacing: str = "virtual", out_dir: str | P
                                        spin_s=cfg.loop.spin_us * 1e-6,
                                        force_cfg=cfg.force_control, progress=progress,
                                        abort=abort, host_clock=clock.perf,
+                                       host_sleep=clock.sleep,
                                        interlocks=armed, faults=faults)
                 try:
                     _run(session, plan, outcome, log, cfg, pacing)

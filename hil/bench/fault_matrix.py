@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 
 from hil.bench.config import load_bench
-from hil.bench.execute import execute
+from hil.bench.execute import HostClock, execute
 from hil.plans.plan_file import load_plan
 from hil.plans.safety import FAULT_KINDS, INTERLOCKS
 
@@ -47,8 +47,9 @@ MARKERS = {"fault-matrix": ("<!-- fault-matrix:begin -->", "<!-- fault-matrix:en
            "interlocks": ("<!-- interlocks:begin -->", "<!-- interlocks:end -->")}
 
 
-def run_kind(kind: str, folder: Path) -> dict:
-    """Run ``kind``'s plan in ``folder``; its report row plus the outcome's facts."""
+def run_kind(kind: str, folder: Path, host_clock: HostClock | None = None) -> dict:
+    """Run ``kind``'s plan in ``folder``; its report row plus the outcome's facts.
+    ``host_clock``: the clock the real-time run paces on (the host's by default)."""
     folder.mkdir(parents=True, exist_ok=True)
     plan_path = folder / f"fault-{kind}.toml"
     plan_path.write_text(PLAN.format(kind=kind, at=ONSET_S))
@@ -56,7 +57,7 @@ def run_kind(kind: str, folder: Path) -> dict:
     pacing = "realtime" if kind == "overrun_burst" else "virtual"
     bench_path.write_text(REALTIME_BENCH if pacing == "realtime" else BENCH)
     outcome = execute(load_plan(plan_path), load_bench(bench_path), pacing=pacing,
-                      log_path=folder / f"fault-{kind}.mcap")
+                      log_path=folder / f"fault-{kind}.mcap", host_clock=host_clock)
     (row,) = outcome.safety["faults"]
     return {**row, "kind": kind, "pacing": pacing, "aborted": outcome.aborted,
             "stopped": [c for c, _ in outcome.stopped_cases], "verdict": outcome.verdict,

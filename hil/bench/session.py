@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -165,17 +164,20 @@ class BenchSession:
                  interlocks: InterlockSet | None = None,
                  progress: Callable[[dict], None] | None = None,
                  abort: threading.Event | None = None,
-                 host_clock: Callable[[], float] | None = None, faults=()):
+                 host_clock: Callable[[], float] | None = None,
+                 host_sleep: Callable[[float], None] | None = None, faults=()):
         self.bench = bench
         self.log = log
         self.demand = demand
         self.kx = kx  # rod travel per motor radian [m/rad] (gear ratio and screw lead)
-        # host_clock [s]: the loop's lateness and compute-time clock (perf_counter); a
-        # test injects a fixed one to make a virtual-time log reproducible byte for byte.
+        # host_clock [s]: the loop's lateness and compute-time clock (perf_counter), and
+        # host_sleep its wait (time.sleep); a test injects a fixed clock to make a
+        # virtual-time log reproducible byte for byte, or both to pace in a time of its own.
         log_idle = getattr(log, "idle", None)  # a RunLog's housekeeping between ticks
         self.loop = Loop(rate_hz, pacing, overrun_limit, spin_s=spin_s, rt_priority=rt_priority,
                          idle=(lambda: log_idle(1.0 / rate_hz)) if log_idle else None,
-                         **({"clock": host_clock} if host_clock is not None else {}))
+                         **({"clock": host_clock} if host_clock is not None else {}),
+                         **({"sleep": host_sleep} if host_sleep is not None else {}))
         self.dt = self.loop.period
         self.fc = ForceController(force_cfg or ForceControlConfig(), self.dt)
         self.interlocks = interlocks if interlocks is not None else InterlockSet(refine(()))
@@ -318,7 +320,7 @@ class BenchSession:
         if self._bursts and self._realtime:
             for t_from, t_to, extra in self._bursts:
                 if t_from - 1e-9 <= t < t_to - 1e-9:
-                    time.sleep(extra)  # the bench computer's overrun burst (a fault)
+                    self.loop.sleep(extra)  # the bench computer's overrun burst (a fault)
 
         v_rod = fb.speed_rpm * RPM_TO_RAD_S * self.kx  # + extending (seed eq. 13)
         if self.loaded:
