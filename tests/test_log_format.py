@@ -162,3 +162,12 @@ def test_a_newer_format_is_refused_with_what_to_do(nominal_log, tmp_path):
         read_log(path)
     with pytest.raises(LogFormatError):
         next(iter_messages(path, ["/ema/state"]))
+
+
+def test_since_ns_skips_the_chunks_before_it_and_keeps_every_message_after(nominal_log):
+    full = list(iter_messages(nominal_log, ["/ema/state"]))
+    since = full[len(full) // 2][1]
+    part = list(iter_messages(nominal_log, ["/ema/state"], since_ns=since))
+    after = [x for x in full if x[1] >= since]
+    assert [x for x in part if x[1] >= since] == after  # nothing from there on is lost
+    assert len(after) <= len(part) < len(full) // 2 + 2000  # the earlier chunks unread

@@ -339,16 +339,18 @@ def _decode(path: Path, topic: str, t_ns: int, data: bytes) -> dict[str, Any]:
 
 
 def iter_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
-                  *, ordered: bool = True) -> Iterator[tuple[str, int, dict[str, Any]]]:
+                  *, ordered: bool = True, since_ns: int | None = None
+                  ) -> Iterator[tuple[str, int, dict[str, Any]]]:
     """(topic, log_time [ns], decoded message) of every message, in log-time order (ties
     in file order), optionally only on ``topics``. Works on crashed runs as well; damage
     raises :class:`LogDamaged` (a message that is not a JSON object, :class:`LogError`).
     ``ordered=False`` gives file order instead, which a RunLog writes in log-time order
     per tick anyway, and skips the ordering heap. Messages of an older format come
-    converted (:data:`CHANGES`)."""
+    converted (:data:`CHANGES`). ``since_ns``: chunks that end before this log time are
+    not read (the messages of the chunks that are read all come, earlier ones too)."""
     p = Path(path)
     version = format_version_of(p)
-    for topic, t, data in _iter(p, topics, ordered):
+    for topic, t, data in _iter(p, topics, ordered, since_ns):
         yield topic, t, upgrade_message(version, topic, _decode(p, topic, t, data))
 
 
@@ -366,8 +368,8 @@ def iter_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None,
         yield topic, t, data
 
 
-def _iter(path: Path, topics: Iterable[str] | None, ordered: bool
-          ) -> Iterator[tuple[str, int, bytes]]:
+def _iter(path: Path, topics: Iterable[str] | None, ordered: bool,
+          since_ns: int | None = None) -> Iterator[tuple[str, int, bytes]]:
     """(topic, log time [ns], data) of the messages of ``path``, each chunk's CRC checked
     as it is read. An intact summary gives the chunks; without one the file is walked
     first, and damage found there is raised before the first message."""
@@ -398,6 +400,8 @@ def _iter(path: Path, topics: Iterable[str] | None, ordered: bool
         for ref in refs:
             if not ref.channels & (topic.keys() | (ref.channels - channels.keys())):
                 continue  # none of the wanted channels in it
+            if since_ns is not None and ref.end_ns < since_ns:
+                continue  # over before the time asked for
             # Nothing still to come starts before ref.start_ns: release what is older.
             while heap and heap[0][0] < ref.start_ns:
                 t, _, _, name, data = heapq.heappop(heap)

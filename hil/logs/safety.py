@@ -44,13 +44,19 @@ def safety_report(path: str | os.PathLike[str], faults: Iterable[tuple] = (), *,
     """``faults``: (text, at_s [s], interlocks that are the right reason) per fault."""
     info = read_log(path)
     steps, trips, force, supply, bus = [], [], [], [], []
-    for topic, _, m in iter_messages(path, ("/safe_state", "/interlock", "/load/force",
-                                            "/supply", "/ema/state")):
+    since_ns = None  # the first trip's log time: the signals are read from there on
+    for topic, t_ns, m in iter_messages(path, ("/safe_state", "/interlock")):
         if topic == "/safe_state":
             steps.append(m)
-        elif topic == "/interlock":
+            if m["step"] == 1 and since_ns is None:
+                since_ns = t_ns - round((m["t_s"] - m["trip_t_s"]) * 1e9) - 1_000_000
+        else:
             trips.append(m)
-        elif topic == "/ema/state":
+    # Only the chunks from the first trip on are read (a six-case log's whole record of
+    # force and bus voltage took ~4 s to decode, for the tail end that the windows use).
+    for topic, _, m in (iter_messages(path, ("/load/force", "/supply", "/ema/state"),
+                                      since_ns=since_ns) if since_ns is not None else ()):
+        if topic == "/ema/state":
             bus.append((m["t_s"], m["vdc_v"]))
         elif topic == "/load/force":
             force.append((m["t_s"], m["actual_n"], m.get("pressure_force_n")))
