@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hil.analysis.records import recorded_strokes
+
 
 @pytest.fixture(scope="module")
 def retraction_rows(nominal_log, prm):
@@ -15,7 +17,6 @@ def retraction_rows(nominal_log, prm):
     from hil.analysis.discrepancy.blocks import stroke_blocks
     from hil.analysis.discrepancy.calibrate import fit_balance_error, model_record
     from hil.analysis.discrepancy.terms import Model, all_rows
-    from hil.analysis.records import recorded_strokes
 
     (retract,) = [s for s in recorded_strokes(nominal_log)[0] if s.direction == "retract"]
     m = Model.from_params(prm)
@@ -54,3 +55,28 @@ def test_a_lock_shows_in_the_torque_balance_at_the_retraction_start(retraction_r
     force = float(col[near] @ locked.residual[near] / (col[near] @ col[near]))
     assert 600.0 * 0.5 < force < 600.0 * 1.2
     assert abs(np.mean(locked.residual[~near])) < 0.002  # [N m]: the rest of the stroke
+
+
+def test_the_gap_judges_the_extension_and_the_retraction_start_where_they_are(
+        nominal_log, prm):
+    """gap.WINDOWS: an extension's errors carry an ``extension`` copy of every block
+    signal, whole; a retraction's carry its first START_S only as ``retraction start``."""
+    from hil.analysis.discrepancy.gap import BLOCK_SIGNALS, BLOCK_TICKS, stroke_errors
+    from hil.analysis.replay import replay_stroke
+
+    for s in recorded_strokes(nominal_log)[0]:
+        model = replay_stroke(prm, "averaged", s)
+        model = {**model, "position_mm": model["position_mm"] + 1.0}  # a known error
+        err = stroke_errors(s, model, 0.0)
+        ext = {k for k in err if k.endswith(", extension")}
+        start = {k for k in err if k.endswith(", retraction start")}
+        if s.direction == "extend":
+            assert ext == {f"{n}, extension" for n in BLOCK_SIGNALS} and not start
+            assert np.array_equal(err["position_mm, extension"], err["position_mm"])
+        else:
+            assert start and not ext
+            n = err["position_mm, retraction start"].size
+            assert 0 < n <= round(0.3 / (BLOCK_TICKS * 1e-3)) + 1
+        # the error it was given (the replay meets the record to CAN resolution but for
+        # the extension, whose pulsing drifts in phase, and at the end stop)
+        assert np.median(err["position_mm"]) == pytest.approx(1.0, abs=0.05)

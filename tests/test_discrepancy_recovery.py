@@ -14,8 +14,10 @@ Held, and tested here on seed 0 (one full six-case synthesis each, ~2 min of CPU
 * the control: the lock hidden and a library without it: ``unexplained``, localised at
   the retraction's start (by a region of the balances or by the signal-level finding
   that rules out ``none``: every retraction needs more current at its start);
-* (slow) seed 1 of the source resistance, the inverter drop and the lock (through the
-  torque balance): recovered.
+* (slow) seed 1 of the source resistance, the inverter drop, the lock (through the
+  torque balance) and the backdrive efficiency (named on a fifth of the disagreement,
+  its magnitude refined on its own model, its gap judged on the extensions' position):
+  recovered.
 
 The sweep over every effect and five seeds is ``tests/test_recovery_sweep.py`` (slow): it
 does not reach the issue's >= 90 % yet, and holds the line where it stands; its table,
@@ -50,9 +52,10 @@ def test_a_hidden_effect_is_recovered(out, effect):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("effect", ["source_resistance", "inverter_drop", "lock"])
+@pytest.mark.parametrize("effect", ["source_resistance", "inverter_drop", "lock",
+                                    "backdrive_efficiency"])
 def test_more_hidden_effects_are_recovered(out, effect):
-    """Seed 1 of three more effects (measured this way in docs/discrepancy.md's table);
+    """Seed 1 of four more effects (measured this way in docs/discrepancy.md's table);
     ~2-3 min of CPU each."""
     r = recovery.one(effect, 1, PLAN, out)
     assert r.verdict == "effect" and r.named == effect, r.row()

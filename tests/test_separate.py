@@ -132,3 +132,58 @@ def test_a_look_alike_pair_is_ambiguous_within_the_rival_share():
     fits = {"none": _fit("none", 0.0), "iron_loss": _fit("iron_loss", -2043.0),
             "winding_temperature": _fit("winding_temperature", -1935.0)}
     assert judge(fits, clean).effect == "iron_loss"
+
+
+def test_an_effect_is_named_on_a_fifth_of_the_disagreement_not_on_a_nibble():
+    """verdict.EXPLAINED_MIN: a hidden backdrive efficiency removes 20-30 % where it acts
+    (what it leaves is the extension's limit cycle); on clean data the best candidate
+    removes 0-1 %. A strong gain alone names nothing."""
+    from dataclasses import replace
+
+    from hil.analysis.discrepancy.verdict import EXPLAINED_MIN
+
+    none = _fit("none", 0.0)
+    for share, verdict in ((0.20, "effect"), (0.10, "none"), (EXPLAINED_MIN, "effect")):
+        best = replace(_fit("backdrive_efficiency", -2000.0), explained_own=share)
+        v = judge({"none": none, "backdrive_efficiency": best},
+                  {"none": [], "backdrive_efficiency": []})
+        assert v.verdict == verdict, (share, v.reason)
+    assert 0.02 < EXPLAINED_MIN <= 0.2  # far above clean data's nibble, below the effect's
+
+
+def test_a_look_alike_pair_is_ambiguous_without_a_plan_that_cannot_separate_it(
+        nominal_log, monkeypatch):
+    """verdict.LOOK_ALIKE: friction and an iron loss are one torque form at the shaft; a
+    plan at one temperature decided between them at random (one separating run named
+    the truth, one the other effect), so none is written and the result says why."""
+    import hil.analysis.discrepancy.run as run_mod
+    from hil.analysis.discrepancy.verdict import Verdict, look_alike
+    from hil.analysis.discrepancy.workflow import Identification
+
+    fits = {"none": _fit("none", 0.0), "friction": _fit("friction", -2086.0),
+            "iron_loss": _fit("iron_loss", -2069.0)}
+    v = judge(fits, {"none": LEFT, "friction": [], "iron_loss": []})
+    assert v.verdict == "ambiguous" and look_alike(v.rivals)
+    assert "no plan at one ambient temperature" in v.reason
+    assert not look_alike(["inverter_drop", "winding_temperature"])
+
+    def fake_identify(strokes, prm, **kw):
+        return Identification(Verdict("ambiguous", None, [], rivals=["friction",
+                                                                     "iron_loss"]),
+                              {}, [], strokes, [], set(), [])
+    monkeypatch.setattr(run_mod, "identify", fake_identify)
+    res = run_mod.run([nominal_log], out=None)
+    assert res.separating_plan is None
+    assert any("no separating plan" in w and "temperature" in w for w in res.warnings)
+
+
+def test_the_named_effects_magnitude_is_stepped_where_its_coefficients_are_physical():
+    """workflow.steppable: the lock's force (at its grid travel) and every effect without
+    a grid are refined on their own model; the Hall offset's term is a replayed column
+    per offset (its scale is no physical value), so it is not."""
+    from hil.analysis.discrepancy.candidates import CANDIDATES
+    from hil.analysis.discrepancy.workflow import steppable
+
+    assert steppable(CANDIDATES["lock"]) and CANDIDATES["lock"].grid
+    assert not steppable(CANDIDATES["hall_offset"])
+    assert all(steppable(c) for n, c in CANDIDATES.items() if not c.grid)

@@ -29,8 +29,12 @@ from hil.analysis.replay import held, power_frame_ticks, replay_stroke
 BLOCK_TICKS = 50  # 50 ms at the 1 kHz record
 # A local effect is judged where it acts, not diluted over a 7 s stroke: window -> (the
 # strokes it is in, its end from the move command [s]). The retraction's start is the
-# lock's travel (seed 000 section 5: "the model does not simulate the lock device").
-WINDOWS = {"retraction start": ("retract", START_S)}
+# lock's travel (seed 000 section 5: "the model does not simulate the lock device"); the
+# extension is where the load drives the motor (the six-case plan's tensile load), so
+# where the backdrive efficiency acts: pooled with the retractions, what it moves is lost
+# among their errors (a hidden ratio of 0.8, six-case seed 1: the extensions' position
+# 0.37 -> 0.06 mm rms with the effect fitted; all strokes pooled, 1.14 -> 1.12 mm).
+WINDOWS = {"retraction start": ("retract", START_S), "extension": ("extend", math.inf)}
 
 SIGNALS = {  # signal -> unit
     "position_mm": "mm",

@@ -30,6 +30,13 @@ The explained share, counted where the effect's terms act, asks the question an 
 asks: does the effect account for the disagreement, or only nibble at it? Measured on
 synthetic six-case data (seed 0): a hidden winding temperature 97 %, a hidden lock 78 %,
 the best candidate on data with nothing hidden 0 %.
+
+:data:`EXPLAINED_MIN` is 15 %, not the 30 % it was. On the full sweep (seeds 0-4, stop
+20) the best candidate with nothing hidden removed 0-1 % (gains 17-112), while a hidden
+backdrive efficiency, the one effect that acts where the extension's limit cycle lives,
+removed 21-30 % on its own replayed model (gains 1,700-2,370) and was called
+`unexplained` on all five seeds. What it leaves is the cycle's phase, which nothing
+explains; 15 % keeps a factor of 15 over the nibbling of clean data.
 """
 
 from __future__ import annotations
@@ -58,7 +65,15 @@ RIVAL_SHARE = 0.10
 # either hidden (seeds 0-2), 1-7 % of the gain, and either way round (a hidden friction
 # was named iron_loss at 5.3 %). Within RIVAL_SHARE of each other they are ambiguous.
 LOOK_ALIKE = (frozenset({"friction", "iron_loss"}),)
-EXPLAINED_MIN = 0.3  # share of the held-out mean square an effect must remove
+def look_alike(rivals: list[str]) -> bool:
+    """The two leading rivals are a :data:`LOOK_ALIKE` pair: no plan the bench can run
+    tells them apart, so none is written (their separating runs, six-case seeds 0-4 of
+    either hidden: one named the truth, one the other effect, the rest `ambiguous` or
+    `unexplained` again)."""
+    return frozenset(rivals[:2]) in LOOK_ALIKE
+
+
+EXPLAINED_MIN = 0.15  # share of the held-out mean square an effect must remove
 Z_STRUCTURE = 8.0  # a region this many standard errors off is systematic...
 SHARE_STRUCTURE = 0.5  # ...if its mean is also this large a share of the noise level
 
@@ -182,9 +197,12 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=()
               if f.score - best.score < band(f) and (f is best or not nested(f, best))
               and explained(f, none) >= EXPLAINED_MIN and not remaining.get(f.candidate)]
     if len(rivals) > 1:
+        alike = (" (one torque form at the shaft: no plan at one ambient temperature "
+                 "separates them, docs/effects.md)" if look_alike(rivals) else "")
         return Verdict("ambiguous", None, ranked, rivals=rivals,
                        reason=f"{' and '.join(rivals)} explain the record equally well "
-                              f"(within {max(band(fits[r]) for r in rivals):.0f} of score)")
+                              f"(within {max(band(fits[r]) for r in rivals):.0f} of score)"
+                              + alike)
     return Verdict("effect", best.candidate, ranked,
                    reason=f"{best.candidate} gains {gain:.0f} of score over the nominal "
                           f"model on held-out strokes, explains {100 * share:.0f} % of the "

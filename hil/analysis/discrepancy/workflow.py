@@ -36,6 +36,16 @@ from hil.analysis.records import RecordedStroke
 # first-order terms leave the record unexplained (each costs a replay of every stroke,
 # and six more when structure stands above the linear floors).
 OWN_MODEL_MAX = 3
+# Gauss-Newton steps on the named effect's own replayed model, until a step moves no
+# coefficient by more than GN_TOL of it: they refine its magnitude, never the verdict.
+# First-order terms left a hidden backdrive ratio of 0.8 at 0.83-0.92 (six-case seeds
+# 0-4: magnitude -6 to -41 %): they see only part of what the ratio does to the
+# extension's pulsing. Judging every candidate on its stepped model instead moved the
+# scores of the look-alikes apart by noise: friction and an iron loss, ambiguous on
+# six-case seed 0 (friction 17 ahead), became iron_loss by 164, a wrong name.
+GN_STEPS = 3
+GN_TOL = 0.05
+
 
 class DiscrepancyError(ValueError):
     """The data cannot be analysed (no usable stroke, a needed signal missing)."""
@@ -135,6 +145,55 @@ def add_replayed_terms(rows: dict[str, Rows], strokes, blocks, prm, m: Model, fi
                 r.columns[f"{term}@{v:g}"] = err.predict(r) - base.predict(r)
 
 
+def steppable(cand) -> bool:
+    """Its terms' coefficients are physical values that a step can move: every candidate
+    but one whose term is a replayed column per grid value (the Hall offset's scale)."""
+    return not any(GRID_COLUMNS.get(t, ("",))[0].endswith(":replayed") for t in cand.terms)
+
+
+def own_model_steps(best: Fit, strokes, blocks, prm, m: Model, fidelity: str,
+                    fitter: Fitter, steps: int = 1, step_grid: bool = False):
+    """Gauss-Newton on ``best``'s own replayed model: replay the model with the effect at
+    its coefficients, refit the effect's terms on top of what that replay leaves, step
+    them (within their bounds), and again until no coefficient moves by more than
+    :data:`GN_TOL` of it or ``steps`` replays are done. A grid candidate is stepped only
+    with ``step_grid`` (and if :func:`steppable`), at its chosen grid value (the lock's
+    force at its travel). Updates ``best.coefficients`` in place; returns the last
+    replay's model, balances, balance error, floors, fitter and refit."""
+    cand = CANDIDATES[best.candidate]
+    stepping = steppable(cand) and (step_grid or not cand.grid)
+    if stepping and cand.grid:  # the refit at the chosen value, not a new grid search
+        cand = replace(cand, grid={k: (v,) for k, v in best.grid.items()})
+    for _ in range(steps if stepping else 1):
+        prm_best = with_fit(prm, best)
+        at = dict(best.coefficients)  # the replayed model's values (best's move below)
+
+        def balances(rows: dict[str, Rows], at=at) -> dict[str, Rows]:
+            # The balances with the effect's terms in them, at its fitted values: their
+            # error on the effect's replay is then only the equations' (the smooth basis
+            # need not carry the effect: a backdrive ratio acts on aiding blocks only).
+            fitted = replace(best, coefficients=at)
+            return {b: replace(r, residual=r.residual - fitter.effect_part(fitted, cand, r))
+                    for b, r in rows.items()}
+
+        err, _, own = balance_error(strokes, prm_best, fidelity, m, balances)
+        again = Fitter(err.correct(balances(all_rows(m, blocks))), fitter.tolerance,
+                       fitter.heldout)
+        again.sigma, again.eff = fitter.sigma, fitter.eff  # the same noise as every one
+        refit = again.fit(cand)
+        if not stepping:  # the Hall offset's terms are per grid value: no step to add
+            break
+        moved = False
+        for t, lo, hi in zip(cand.terms, cand.lower, cand.upper, strict=True):
+            old = at.get(t, 0.0)
+            new = best.coefficients[t] = min(max(old + refit.coefficients.get(t, 0.0), lo),
+                                             hi)
+            moved |= abs(new - old) > GN_TOL * max(abs(new), abs(old))
+        if not moved:
+            break
+    return prm_best, balances, err, own, again, refit
+
+
 def on_own_model(best: Fit, none: Fit, strokes, blocks, prm, m: Model, fidelity: str,
                  fitter: Fitter, labels: list[str]) -> list[Region]:
     """Judge ``best`` on its own model: the record compared with the model that has the
@@ -148,33 +207,16 @@ def on_own_model(best: Fit, none: Fit, strokes, blocks, prm, m: Model, fidelity:
     Updates ``best`` in place: ``score_own`` and ``explained_own`` (the held-out score,
     and the share of the nominal model's held-out disagreement, where the effect acts,
     that this comparison removes) and, for an effect without a grid parameter, its
-    coefficients by the refit's step (one Gauss-Newton step on the replayed model).
+    coefficients by the refit's step (one Gauss-Newton step on the replayed model; the
+    winner's magnitude is refined further once it is named, :func:`own_model_steps`).
     Returns the regions that still stand out, over that model's own floors: its
     balances' error and its tolerance floor (an actuator with the effect varies around
     it, not around the nominal one: a 70 K hotter winding makes the pulsing's braking
     power twice as sensitive to +-3 % of the others, measured on six-case seed 1 before
     the balances carried the effect's terms: 12.6 W of floor against 5.5 W)."""
     cand = CANDIDATES[best.candidate]
-    prm_best = with_fit(prm, best)
-    at = dict(best.coefficients)  # the replayed model's values (best's move below)
-
-    def balances(rows: dict[str, Rows]) -> dict[str, Rows]:
-        # The balances with the effect's terms in them, at its fitted values: their
-        # error on the effect's replay is then only the equations' (the smooth basis
-        # need not carry the effect: a backdrive ratio acts on aiding blocks only).
-        fitted = replace(best, coefficients=at)
-        return {b: replace(r, residual=r.residual - fitter.effect_part(fitted, cand, r))
-                for b, r in rows.items()}
-
-    err, _, own = balance_error(strokes, prm_best, fidelity, m, balances)
-    again = Fitter(err.correct(balances(all_rows(m, blocks))), fitter.tolerance,
-                   fitter.heldout)
-    again.sigma, again.eff = fitter.sigma, fitter.eff  # the same noise as every candidate
-    refit = again.fit(cand)
-    if not cand.grid:  # a grid's terms are per value: no step to add
-        for t, lo, hi in zip(cand.terms, cand.lower, cand.upper, strict=True):
-            best.coefficients[t] = min(max(at.get(t, 0.0) + refit.coefficients.get(t, 0.0),
-                                           lo), hi)
+    prm_best, balances, err, own, again, refit = own_model_steps(
+        best, strokes, blocks, prm, m, fidelity, fitter)
     best.score_own = refit.score_heldout
     best.explained_own = explained(replace(refit, support=best.support), none)
     regs = regions(again.rows, again.residuals(refit, cand), again.sigma, again.eff, labels)
@@ -250,6 +292,14 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
             remaining[f.candidate] = on_own_model(f, fits["none"], strokes, blocks, prm, m,
                                                   fidelity, fitter, labels)
         verdict = judge(fits, remaining, found)
+    win = fits.get(verdict.effect) if verdict.verdict == "effect" else None
+    if win is not None and steppable(CANDIDATES[win.candidate]):
+        # Named: its magnitude refined on its own model (a hidden backdrive ratio of 0.8
+        # read 0.92 on its first-order terms, six-case seed 0; 0.81 refined). The lock's
+        # force too: the ACU's rms meter lags the current's rise, the replay's as the
+        # record's, so the own model sees the force the first-order terms read low.
+        own_model_steps(win, strokes, blocks, prm, m, fidelity, fitter, GN_STEPS,
+                        step_grid=True)
     t3 = time.perf_counter()
     return Identification(verdict, fits, all_regions, strokes, blocks, held, replays,
                           fitter.rows, err, found,
