@@ -187,3 +187,17 @@ def test_the_named_effects_magnitude_is_stepped_where_its_coefficients_are_physi
     assert steppable(CANDIDATES["lock"]) and CANDIDATES["lock"].grid
     assert not steppable(CANDIDATES["hall_offset"])
     assert all(steppable(c) for n, c in CANDIDATES.items() if not c.grid)
+
+
+def test_a_grid_value_no_step_can_move_is_judged_with_its_neighbours():
+    """workflow.neighbours: the Hall offset chosen on first-order terms (35 degrees for a
+    true 30, six-case seed 4) has its grid neighbours judged on their own models too."""
+    from hil.analysis.discrepancy.candidates import CANDIDATES
+    from hil.analysis.discrepancy.workflow import neighbours
+
+    hall = CANDIDATES["hall_offset"]
+    assert neighbours(hall, {"offset_deg": 35.0}) == [{"offset_deg": 30.0},
+                                                       {"offset_deg": 45.0}]
+    lowest = min(hall.grid["offset_deg"])
+    assert neighbours(hall, {"offset_deg": lowest}) == [
+        {"offset_deg": sorted(hall.grid["offset_deg"])[1]}]

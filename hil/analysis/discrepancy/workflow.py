@@ -194,6 +194,16 @@ def own_model_steps(best: Fit, strokes, blocks, prm, m: Model, fidelity: str,
     return prm_best, balances, err, own, again, refit
 
 
+def neighbours(cand, grid: dict[str, float]) -> list[dict[str, float]]:
+    """The grid points next to ``grid`` on ``cand``'s grid, one parameter at a time."""
+    out = []
+    for k, v in grid.items():
+        values = sorted(cand.grid[k])
+        i = values.index(v)
+        out += [{**grid, k: values[j]} for j in (i - 1, i + 1) if 0 <= j < len(values)]
+    return out
+
+
 def on_own_model(best: Fit, none: Fit, strokes, blocks, prm, m: Model, fidelity: str,
                  fitter: Fitter, labels: list[str]) -> list[Region]:
     """Judge ``best`` on its own model: the record compared with the model that has the
@@ -215,8 +225,18 @@ def on_own_model(best: Fit, none: Fit, strokes, blocks, prm, m: Model, fidelity:
     power twice as sensitive to +-3 % of the others, measured on six-case seed 1 before
     the balances carried the effect's terms: 12.6 W of floor against 5.5 W)."""
     cand = CANDIDATES[best.candidate]
-    prm_best, balances, err, own, again, refit = own_model_steps(
-        best, strokes, blocks, prm, m, fidelity, fitter)
+    steps = lambda f: own_model_steps(f, strokes, blocks, prm, m, fidelity, fitter)  # noqa: E731
+    prm_best, balances, err, own, again, refit = steps(best)
+    if cand.grid and not steppable(cand):
+        # A grid value no step can move (the Hall offset's): its neighbours on the grid
+        # judged on their own models too, the best of them kept. The first-order terms
+        # chose 35 degrees for a true 30 on six-case seed 4, whose own model then left
+        # the torque balance standing out at high speed.
+        for alt in neighbours(cand, best.grid):
+            tried = steps(replace(best, grid=alt, coefficients=dict(best.coefficients)))
+            if tried[-1].score_heldout < refit.score_heldout:
+                best.grid = alt
+                prm_best, balances, err, own, again, refit = tried
     best.score_own = refit.score_heldout
     best.explained_own = explained(replace(refit, support=best.support), none)
     regs = regions(again.rows, again.residuals(refit, cand), again.sigma, again.eff, labels)
