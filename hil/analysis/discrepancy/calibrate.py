@@ -120,9 +120,9 @@ def model_record(s: RecordedStroke, prm, fidelity: str
 def model_records(strokes: list[RecordedStroke], prm, fidelity: str
                   ) -> list[tuple[RecordedStroke, dict[str, np.ndarray]]]:
     """:func:`model_record` of every stroke, in order. (Not in threads: the kernel keeps
-    the GIL. A kernel that lets go of it may hand the bench's real-time loop to one of
-    its threads, the supply monitor's, for as long as that thread runs: suspected, not
-    measured, when three real-time tests failed on a slow host with it.)"""
+    the GIL. Its ``nogil`` was removed when three real-time tests failed on a slow host;
+    the cause was the tests' real clock, not the kernel (tests/fake_time.py), and the
+    threads were not brought back, nor measured again.)"""
     return [model_record(s, prm, fidelity) for s in strokes]
 
 

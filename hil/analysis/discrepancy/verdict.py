@@ -190,8 +190,8 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=()
     margin = max(AMBIGUOUS_MARGIN, AMBIGUOUS_SHARE * gain)
 
     def band(f: Fit) -> float:
-        alike = frozenset({f.candidate, best.candidate}) in LOOK_ALIKE
-        return max(margin, RIVAL_SHARE * gain) if alike else margin
+        return (max(margin, RIVAL_SHARE * gain) if look_alike([f.candidate, best.candidate])
+                else margin)
 
     rivals = [f.candidate for f in effects
               if f.score - best.score < band(f) and (f is best or not nested(f, best))

@@ -225,7 +225,8 @@ def on_own_model(best: Fit, none: Fit, strokes, blocks, prm, m: Model, fidelity:
     power twice as sensitive to +-3 % of the others, measured on six-case seed 1 before
     the balances carried the effect's terms: 12.6 W of floor against 5.5 W)."""
     cand = CANDIDATES[best.candidate]
-    steps = lambda f: own_model_steps(f, strokes, blocks, prm, m, fidelity, fitter)  # noqa: E731
+    steps = functools.partial(own_model_steps, strokes=strokes, blocks=blocks, prm=prm, m=m,
+                              fidelity=fidelity, fitter=fitter)
     prm_best, balances, err, own, again, refit = steps(best)
     if cand.grid and not steppable(cand):
         # A grid value no step can move (the Hall offset's): its neighbours on the grid
