@@ -13,7 +13,10 @@ A scripted plan (``plans/*.py``) defines ``run(bench)``; the runner calls it wit
 
 ``bench.supply(vdc, current_limit_a)``, ``bench.stroke(direction, nz, timeout_s=...,
 limits=..., case=...)`` returning a :class:`StrokeResult` (its ``measurements`` are the
-names of :data:`MEASUREMENTS`, with units), ``bench.wait(seconds)``, ``bench.readings()``
+names of :data:`MEASUREMENTS`, with units), ``bench.wait(seconds)``,
+``bench.ambient(ambient_c)`` (the ambient temperature [degC] of what follows: a
+simulated EMA is soaked at it, a real bench's chamber must hold it),
+``bench.readings()``
 and ``bench.check(name, value, low, high, unit)``. Values outside the plan file's ranges
 are refused before they reach a device.
 """

@@ -118,6 +118,13 @@ class SimWorld:
         row[L.R_REG] = L.REG_OFF
         return row
 
+    # --- the climatic chamber ------------------------------------------------------------
+    def set_ambient(self, ambient_c: float) -> None:
+        """The EMA soaked at ``ambient_c`` [degC] (at once: a simulated soak takes no
+        time); see :meth:`~sim_targets.ema.Plant.set_ambient`."""
+        with self._lock:
+            self.plant.set_ambient(ambient_c)
+
     # --- SupplyPort ---------------------------------------------------------------------
     def program(self, vset: float, iset: float, output_on: bool) -> None:
         with self._lock:

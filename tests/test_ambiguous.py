@@ -17,7 +17,16 @@ Hidden: ``inverter_drop`` at its default (0.3 V, 0.025 ohm, 30 uJ), seed 1, defa
 * that plan, synthesised with the same truth and seed, gives ``effect inverter_drop``,
   with the magnitude (the pair's drop at 10 A) within 25 % of the truth.
 
-~3.5 min of CPU (two syntheses, two workflows): ``slow``.
+The other pair, friction against an iron loss, is one torque form at the shaft: no plan
+at the lab's temperature separates them, a cold soak does (only friction follows the
+temperature). Hidden: ``friction`` at its default, seed 0. Asserted: on the six-case
+record the verdict is ``ambiguous`` between the two and says that a run at another
+ambient is what separates them; its separating plan soaks the cases it fits on
+(``ambient_c = -20``) and judges at the lab's; synthesised with the same truth it gives
+``effect friction``, the magnitude within 25 % and the DC current's held-out RMSE at
+least halved.
+
+~3.5 min of CPU each (two syntheses, two workflows): ``slow``.
 """
 
 import json
@@ -72,3 +81,26 @@ def test_inverter_drop_against_winding_temperature_resolved_by_its_separating_pl
     m_true = recovery.magnitude(TRUTH, {k: x["value"] for k, x in hidden["params"].items()})
     err = recovery.magnitude(TRUTH, again.params) / m_true - 1.0
     assert abs(err) <= recovery.PARAM_TOLERANCE, (again.params, err)
+
+
+def test_friction_against_an_iron_loss_resolved_by_a_cold_soak(tmp_path):
+    from hil.analysis.discrepancy.run import EFFECT_SIGNAL
+    from hil.analysis.discrepancy.verdict import look_alike
+
+    res, truth = recovery.synth_and_run("friction", 0, "plans/six_case.toml", tmp_path / "six")
+    v = res.ident.verdict
+    assert v.verdict == "ambiguous" and look_alike(v.rivals), v.reason
+    assert "another ambient temperature" in v.reason
+    plan = load_plan(res.separating_plan)
+    fit_cases, judged = plan.cases[0::2], plan.cases[1::2]  # workflow.split's halves
+    assert {c.ambient_c for c in fit_cases} == {-20.0}
+    assert {c.ambient_c for c in judged} == {20.0}
+
+    again = recovery.resolve("friction", 0, res, tmp_path / "six")
+    w = again.ident.verdict
+    assert w.verdict == "effect" and w.effect == "friction", w.reason
+    (hidden,) = truth["effects"]
+    m_true = recovery.magnitude("friction", {k: x["value"] for k, x in hidden["params"].items()})
+    err = recovery.magnitude("friction", again.params) / m_true - 1.0
+    assert abs(err) <= recovery.PARAM_TOLERANCE, (again.params, err)
+    assert again.gap.shrink(EFFECT_SIGNAL["friction"]) >= recovery.SHRINK_MIN

@@ -70,6 +70,20 @@ def test_plan_check_at_80_columns_never_splits_a_criterion_name(capsys, monkeypa
         assert name in out, f"{name} split across lines"
 
 
+def test_plan_check_shows_the_ambient_only_when_a_case_states_one(capsys, tmp_path):
+    assert main(["plan", "check", PLAN]) == 0
+    assert "ambient" not in capsys.readouterr().out
+    cold = tmp_path / "cold.toml"
+    cold.write_text(Path(PLAN).read_text().replace('name = "normal-low"',
+                                                   'name = "normal-low"\nambient_c = -20.0', 1))
+    assert main(["plan", "check", str(cold), "--json"]) == 0
+    cases = __import__("json").loads(capsys.readouterr().out)["cases"]
+    assert [c["ambient_c"] for c in cases][:3] == [None, -20.0, None]
+    assert main(["plan", "check", str(cold)]) == 0
+    out = capsys.readouterr().out
+    assert "ambient" in out and "-20 C" in out and "20 C" in out
+
+
 def test_doctor_title_has_one_pair_of_parentheses(capsys, monkeypatch):
     monkeypatch.setenv("COLUMNS", "120")
     assert main(["doctor"]) == 0

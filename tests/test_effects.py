@@ -335,7 +335,7 @@ def test_world_supply_balance_closes_with_every_effect_on():
     assert e["balance_error"] < 0.01
 
 
-# --- the temperature law a plan's ambient will drive -----------------------------------------
+# --- the temperature law a plan's ambient drives ---------------------------------------------
 
 def test_friction_temperature_law():
     assert fx.friction_temperature_factor(20.0) == 1.0
@@ -348,6 +348,42 @@ def test_friction_temperature_law():
     p1, _ = pack(cold, "averaged")
     assert p1[L.P_TC] == pytest.approx(math.e * p0[L.P_TC])
     assert p1[L.P_B] == pytest.approx(math.e * p0[L.P_B])
+
+
+def test_a_cold_soak_moves_copper_magnets_and_bearings_and_costs_current():
+    """effects.at_ambient: each part's temperature moves with the ambient (R -15.7 %, ke
+    +4.8 %, friction x e at -20 C); Plant.set_ambient soaks a running plant the same way,
+    and back. Physically: a retraction at Nz 1 draws more current on its plateau cold
+    (the friction's rise outweighs the copper's fall) and reaches the same speed."""
+    from sim_targets.ema import Plant, simulate_stroke
+    from sim_targets.ema.params import pack
+
+    lab = load()
+    cold = effects.at_ambient(lab, -20.0)
+    assert effects.at_ambient(lab, 20.0) is lab
+    p0, _ = pack(lab, "averaged")
+    p1, _ = pack(cold, "averaged")
+    assert p1[L.P_R] == pytest.approx(p0[L.P_R] * (1 - 40 * fx.ALPHA_CU))
+    assert p1[L.P_KE] == pytest.approx(p0[L.P_KE] * (1 - 40 * fx.BETA_NDFEB))
+    assert p1[L.P_TC] == pytest.approx(math.e * p0[L.P_TC])
+    # an effect's temperature is its lab value moved by as much: a hot winding stays hot
+    hot = lab.replace(effect_winding_temperature__t_winding_c=90.0)
+    assert effects.at_ambient(hot, -20.0)["effect_winding_temperature", "t_winding_c"] == 50.0
+    plant = Plant(lab, "averaged")
+    plant.set_ambient(-20.0)
+    assert (plant.p == p1).all()
+    plant.set_ambient(20.0)
+    assert (plant.p == p0).all()
+    warm, chilled = (simulate_stroke(prm, nz=1.0, vdc=28.0, direction="retract",
+                                     fidelity="averaged") for prm in (lab, cold))
+    def plateau(res, key):
+        dem = np.abs(res.trace["speed_demand_rpm"])
+        return float(np.mean(res.trace[key][dem >= 0.995 * dem.max()]))
+
+    i_lab, i_cold = (plateau(r, "phase_current_arms") for r in (warm, chilled))
+    assert i_cold > i_lab + 1.0, (i_lab, i_cold)  # measured: 5.8 -> 7.8 A
+    assert chilled.metrics["plateau_speed_rpm"] == pytest.approx(
+        warm.metrics["plateau_speed_rpm"], rel=0.01)
 
 
 # --- the registry, the parameter file and the signature table --------------------------------

@@ -175,6 +175,16 @@ peak_force_n = [{ max = 5000, direction = "extend" }, { max = 7000, direction = 
     assert plan.settle_s == 0.5  # the default
 
 
+def test_ambient_is_the_labs_unless_a_case_or_the_defaults_state_one(tmp_path):
+    plan = load_plan(write(tmp_path, BASE))
+    assert {c.ambient_c for c in plan.cases} == {None}  # not stated: the lab's 20 C
+    text = BASE.replace("current_limit_a = 30.0\n", "current_limit_a = 30.0\nambient_c = -20\n",
+                        1).replace("vdc = 20.5", "vdc = 20.5\nambient_c = 45.5")
+    a, b = load_plan(write(tmp_path, text)).cases
+    assert (a.ambient_c, b.ambient_c) == (-20.0, 45.5)
+    assert [c["ambient_c"] for c in check_plan(write(tmp_path, text))["cases"]] == [-20.0, 45.5]
+
+
 # --- refusals ---------------------------------------------------------------------------
 
 CASE2 = '[[case]] #2 "critical-low"'
@@ -242,6 +252,11 @@ REFUSALS = {
     "case not an array": (BASE.split("[[case]]")[0] + "[case]\nname = 'a'\n",
                           ["[case] must be an array of tables", "[[case]]"]),
     "missing [plan]": (BASE.replace('[plan]\nname = "t"\n', ""), ["missing table [plan]"]),
+    "ambient 90 C": (BASE.replace("vdc = 20.5", "vdc = 20.5\nambient_c = 90"),
+                     [f"{CASE2}.ambient_c = 90", "out of range", "-40 <= ambient_c <= 70 degC"]),
+    "ambient default -50 C": (BASE.replace("current_limit_a = 30.0\n",
+                                           "current_limit_a = 30.0\nambient_c = -50\n", 1),
+                              ["[defaults].ambient_c = -50", "-40 <= ambient_c <= 70 degC"]),
     "bad TOML": (BASE.replace("nz = 3.5", "nz = 3.5.1"),
                  ["not valid TOML", "line 15"]),
 }
@@ -255,7 +270,7 @@ def test_refusals_name_file_key_and_allowed(tmp_path, text, expected):
 
 
 CASE_LINES = {"name": '"a"', "nz": "1.0", "vdc": "28.0", "current_limit_a": "30.0",
-              "stroke_timeout_s": "40.0", "strokes": '["extend"]',
+              "stroke_timeout_s": "40.0", "strokes": '["extend"]', "ambient_c": "-20.0",
               "criteria": "{ completed = { equals = 1 } }"}
 
 
@@ -386,6 +401,8 @@ SCRIPT_REFUSALS = {
                       ["line 2", "direction = 'sideways' is not a direction"]),
     "bad vdc": ("def run(bench):\n    bench.supply(99, current_limit_a=30)\n",
                 ["line 2", "vdc = 99 is out of range", "0 < vdc <= 60 V"]),
+    "bad ambient": ("def run(bench):\n    bench.ambient(-60)\n",
+                    ["line 2", "ambient_c = -60 is out of range", "-40 <= ambient_c <= 70 degC"]),
     "NUL byte": ("def run(bench):\n    pass\n\0", ["not valid Python"]),
     "bad NAME": ("NAME = 5\ndef run(bench):\n    pass\n", ["NAME = 5", "not a valid name"]),
     "bad DESCRIPTION": ("DESCRIPTION = 5\ndef run(bench):\n    pass\n",

@@ -21,7 +21,7 @@ def _runs(sep):
 def test_choose_spans_two_load_factors_at_two_voltages_not_already_run():
     # the most separating run (Nz 1, 14 V) is already in the record: skipped
     runs = _runs(lambda nz, v: 100.0 if (nz, v) == (1.0, 14.0) else 10.0 / nz + 1.0 / v)
-    got = choose(runs, {(1.0, 13.98)})
+    got = choose(runs, {(1.0, 13.98, 20.0)})
     assert [(r.nz, r.vdc) for r in got] == [(0.5, 14.0), (1.0, 20.5), (1.0, 14.0), (0.5, 20.5)]
     # the workflow fits on cases 0 and 2 (both load factors at one voltage) and judges
     # on 1 and 3 (both at the other)
@@ -29,18 +29,64 @@ def test_choose_spans_two_load_factors_at_two_voltages_not_already_run():
     assert {got[1].nz, got[3].nz} == {0.5, 1.0} and got[1].vdc == got[3].vdc != got[0].vdc
 
 
+def test_a_run_at_another_ambient_is_fitted_there_and_judged_at_the_labs():
+    # the cold runs separate most: A's voltage soaked (fitted: cases 0 and 2), the other
+    # voltage at the lab's (judged: cases 1 and 3)
+    def runs_with(cold_gain):
+        return sorted([Run(nz, v, (cold_gain if amb < 0 else 1.0) * (10.0 / nz + 1.0 / v),
+                           "f", amb)
+                       for nz in (0.5, 1.0) for v in VDC_GRID for amb in (20.0, -20.0)],
+                      key=lambda r: -r.separation)
+
+    got = choose(runs_with(10.0), set())
+    assert [(r.nz, r.vdc, r.ambient_c) for r in got] == [
+        (0.5, 14.0, -20.0), (1.0, 20.5, 20.0), (1.0, 14.0, -20.0), (0.5, 20.5, 20.0)]
+    # an ambient already run is not run again; another ambient at the same Nz and V is new
+    assert choose(runs_with(10.0), {(0.5, 14.0, -20.0)})[0].where == \
+        "Nz 0.5, 20.5 V, ambient -20 C"
+    # a soak that separates less than twice as well as the lab is not the temperature's:
+    # the lab's plan, two load factors at two voltages
+    got = choose(runs_with(1.5), set())
+    assert {r.ambient_c for r in got} == {20.0} and len({r.vdc for r in got}) == 2
+
+
+def test_friction_and_an_iron_loss_are_separated_by_a_cold_soak(tmp_path):
+    """verdict.LOOK_ALIKE: one torque form at the shaft, so at the lab's ambient the
+    two fitted models agree (docs/effects.md: a hidden iron loss at its default and the
+    friction fitted to it). Only friction follows the temperature (x2.7 at -20 C): the
+    plan soaks its fitting cases there and judges at 20 C."""
+    nominal = load()
+    iron = nominal.with_values({("effect_iron_loss", "hysteresis_w"): 6.0,
+                                ("effect_iron_loss", "eddy_w"): 6.0})
+    friction = nominal.with_values({("effect_friction", "coulomb_nm"): 0.0104,
+                                    ("effect_friction", "viscous_nms"): 2.21e-5})
+    seen = [SimpleNamespace(nz=1.0, vdc_case_v=27.98, ambient_c=20.0)]
+    path, runs = separating_plan(["iron_loss", "friction"], {"iron_loss": iron,
+                                                             "friction": friction}, seen, tmp_path)
+    lab = max(r.separation for r in runs if r.ambient_c == 20.0)
+    cold = max(r.separation for r in runs if r.ambient_c == -20.0)
+    assert lab < 10.0 < 5 * lab < cold, (lab, cold)
+    plan = load_plan(path)
+    assert [c.ambient_c for c in plan.cases] == [-20.0, 20.0, -20.0, 20.0]
+    a, b, b_at_a, a_at_b = plan.cases
+    assert a.vdc == b_at_a.vdc != b.vdc == a_at_b.vdc and a.nz == a_at_b.nz != b.nz
+    assert "ambient -20 C" in path.read_text()
+
+
 def test_separating_plan_is_a_plan_where_the_two_models_differ(tmp_path):
     nominal = load()
     inverter = nominal.with_values({("effect_inverter_drop", "u_th_v"): 0.3,
                                     ("effect_inverter_drop", "r_on_ohm"): 0.025})
     winding = nominal.with_values({("effect_winding_temperature", "t_winding_c"): 90.0})
-    seen = [SimpleNamespace(nz=1.0, vdc_case_v=27.98)]
+    seen = [SimpleNamespace(nz=1.0, vdc_case_v=27.98, ambient_c=20.0)]
     path, runs = separating_plan(["inverter_drop", "winding_temperature"],
                                  {"inverter_drop": inverter, "winding_temperature": winding},
                                  seen, tmp_path)
     plan = load_plan(path)
     cases = [(c.nz, c.vdc) for c in plan.cases]
     assert len(cases) == 4 and (1.0, 28.0) not in cases
+    # neither effect's size follows the ambient (effects.FOLLOWS_AMBIENT): no soak
+    assert {c.ambient_c for c in plan.cases} == {None} and min(r.ambient_c for r in runs) == 20
     assert len({nz for nz, _ in cases}) == 2 and len({v for _, v in cases}) == 2
     assert all(len(c.strokes) == 2 for c in plan.cases)
     # the plan starts with the most separating run, and the two models differ there by
@@ -151,30 +197,18 @@ def test_an_effect_is_named_on_a_fifth_of_the_disagreement_not_on_a_nibble():
     assert 0.02 < EXPLAINED_MIN <= 0.2  # far above clean data's nibble, below the effect's
 
 
-def test_a_look_alike_pair_is_ambiguous_without_a_plan_that_cannot_separate_it(
-        nominal_log, monkeypatch):
-    """verdict.LOOK_ALIKE: friction and an iron loss are one torque form at the shaft; a
-    plan at one temperature decided between them at random (one separating run named
-    the truth, one the other effect), so none is written and the result says why."""
-    import hil.analysis.discrepancy.run as run_mod
-    from hil.analysis.discrepancy.verdict import Verdict, look_alike
-    from hil.analysis.discrepancy.workflow import Identification
+def test_a_look_alike_pair_is_ambiguous_and_says_what_separates_it():
+    """verdict.LOOK_ALIKE: friction and an iron loss within RIVAL_SHARE are ambiguous, and
+    the reason says that a run at another ambient is what tells them apart (the plan,
+    above)."""
+    from hil.analysis.discrepancy.verdict import look_alike
 
     fits = {"none": _fit("none", 0.0), "friction": _fit("friction", -2086.0),
             "iron_loss": _fit("iron_loss", -2069.0)}
     v = judge(fits, {"none": LEFT, "friction": [], "iron_loss": []})
     assert v.verdict == "ambiguous" and look_alike(v.rivals)
-    assert "no plan at one ambient temperature" in v.reason
+    assert "only a run at another ambient temperature" in v.reason
     assert not look_alike(["inverter_drop", "winding_temperature"])
-
-    def fake_identify(strokes, prm, **kw):
-        return Identification(Verdict("ambiguous", None, [], rivals=["friction",
-                                                                     "iron_loss"]),
-                              {}, [], strokes, [], set(), [])
-    monkeypatch.setattr(run_mod, "identify", fake_identify)
-    res = run_mod.run([nominal_log], out=None)
-    assert res.separating_plan is None
-    assert any("no separating plan" in w and "temperature" in w for w in res.warnings)
 
 
 def test_the_named_effects_magnitude_is_stepped_where_its_coefficients_are_physical():

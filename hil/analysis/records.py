@@ -52,6 +52,7 @@ class RecordedStroke:
     x_start_mm: float  # rod position when the move was commanded
     vdc_case_v: float = float("nan")  # the case's programmed supply voltage [V]
     supply: dict[str, np.ndarray] = field(default_factory=dict)
+    ambient_c: float = 20.0  # the case's ambient temperature [degC] (the log's /case)
 
 
 def _number(value) -> float:
@@ -134,7 +135,8 @@ def _stroke(w, keys, t_all, state, force, sup, warnings) -> RecordedStroke | Non
     return RecordedStroke(
         w.case, w.stroke, w.nz, t0, w.closed, np.array(sel) * 1e-6, rec,
         np.array([state[k]["drive_mode"] for k in sel]), float(_number(x0)), float(w.vdc_v),
-        {"t_s": sup[inside, 0], "voltage_v": sup[inside, 1], "current_a": sup[inside, 2]})
+        {"t_s": sup[inside, 0], "voltage_v": sup[inside, 1], "current_a": sup[inside, 2]},
+        w.ambient_c)
 
 
 def intact_log(path: Path):

@@ -97,6 +97,7 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
     recorded tick."""
     from sim_targets.ema import Plant
     from sim_targets.ema import layout as L
+    from sim_targets.ema.effects import AMBIENT_C
 
     ext = s.direction == "extend"
     # The recorded bus voltage is the ACU's own, behind any harness resistance: it drives
@@ -107,6 +108,8 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
     if prm["effect_source_resistance", "r_source_ohm"] != 0.0:
         prm = prm.with_values({("effect_source_resistance", "r_source_ohm"): 0.0})
     plant = Plant(prm, fidelity, start="retracted" if ext else "extended")
+    if s.ambient_c != AMBIENT_C:  # a case at another ambient: soaked as the EMA was
+        plant.set_ambient(s.ambient_c)
     kx = float(plant.p[L.P_KX])
     x0 = s.x_start_mm * 1e-3
     plant.x[L.S_TH] = x0 / kx  # seed eq. 13; the ACU re-reads its Halls there (S_HSEC < 0)
@@ -365,9 +368,15 @@ def replay_commanded(log_path: str | Path) -> dict:
     tick_ns = round(world.tick_s * 1e9)
     # What happens between the ticks: k -> actions applied before integrating tick k+1.
     before: dict[int, list] = {}
+    ambient = 20.0
     for topic, t_ns, m in iter_messages(path, ("/supply/program", "/case", "/load/force"),
                                         ordered=False):
         k = round((t_ns - start) / tick_ns)
+        if topic == "/case" and m.get("ambient_c", ambient) != ambient:
+            # The soak came with the case's supply, before this (its setup) message; the
+            # EMA was at rest in between, so here is as good as there.
+            ambient = m["ambient_c"]
+            before.setdefault(k, []).append(("ambient", ambient))
         if topic == "/supply/program":  # programmed over GPIB: in force for the next tick
             before.setdefault(k, []).append(("program", m))
             if not m["output"]:  # the safe state: the unload and the stop go out at once
@@ -394,6 +403,8 @@ def replay_commanded(log_path: str | Path) -> dict:
                 if arg["output"]:
                     prog.update(vset=arg["vset_v"], iset=arg["iset_a"])
                 world.program(prog["vset"], prog["iset"], arg["output"])
+            elif kind == "ambient":
+                world.set_ambient(arg)
             elif kind == "move":
                 world.command({"extend": ports.ACU_CMD_MOVE_DOWN, "retract":
                                ports.ACU_CMD_MOVE_UP, "stop": ports.ACU_CMD_STOP}[arg])

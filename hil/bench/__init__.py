@@ -11,6 +11,7 @@ module                    what it holds
 ``force_control``         load-servo force control: demand ``Nz * F_1g(x_a)``, PI + feed-forward
 ``interlocks``            declared interlocks with their trip messages
 ``session``               :class:`BenchSession`, the bench API plans call (TOML and scripts)
+``stroke_trace``          a stroke's per-tick samples and the measurements judged on them
 ``execute``               one run end to end: devices, log, plan, safe state, summary
 ========================  ===============================================================
 

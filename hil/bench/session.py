@@ -34,6 +34,7 @@ from hil.bench.force_control import ForceControlConfig, ForceController, ForceDe
 from hil.bench.interlocks import InterlockSet, Reading, Trip, refine
 from hil.bench.loop import Loop, OverrunAbort, TickTiming
 from hil.bench.safe_state import SafeState
+from hil.bench.stroke_trace import ACU_MOVING, StrokeTrace, stroke_measurements
 from hil.plans.criteria import TIMING, Limit, judge_all, verdict
 from hil.plans.plan_file import check_range
 from hil.plans.safety import OVERRUN_INTERLOCK
@@ -79,79 +80,6 @@ class StrokeResult:
                 "vdc": self.vdc, "passed": self.passed, "verdict": self.verdict,
                 "measurements": self.measurements,
                 "judgements": [j.as_dict() for j in self.judgements]}
-
-
-# ACU modes in which the EMA is still being driven (before the brake engages).
-_ACU_MOVING = frozenset((AcuMode.MOVE_UP, AcuMode.MOVE_DOWN))
-
-
-class _StrokeTrace:
-    """Per-tick samples of one stroke (what its measurements are computed from)."""
-
-    NAMES = ("t", "position_m", "speed_rpm", "speed_demand_rpm", "irms", "vdc", "idc",
-             "drive", "demand_n", "actual_n", "moving", "acu_moving")
-
-    def __init__(self):
-        self.cols: dict[str, list[float]] = {n: [] for n in self.NAMES}
-        self.appends = tuple(self.cols[n].append for n in self.NAMES)
-        self.supply_v: list[float] = []
-        self.supply_i: list[float] = []
-        self.lateness_us: list[float] = []
-
-    def add(self, *values: float) -> None:
-        """One tick's samples, in the order of :attr:`NAMES` (the per-tick hot path)."""
-        for append, v in zip(self.appends, values, strict=True):
-            append(v)
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {n: np.asarray(c, dtype=float) for n, c in self.cols.items()}
-
-
-def stroke_measurements(tr: _StrokeTrace, *, t_cmd: float, t_end: float | None,
-                        x0: float, x1: float, dt: float) -> dict[str, float]:
-    """The stroke's measurements (names and units: ``hil.plans.plan_file.MEASUREMENTS``)."""
-    a = tr.arrays()
-    mv = a["moving"] > 0.5
-    nan = float("nan")
-
-    def over(name, fn, default=nan):
-        v = a[name][mv]
-        return float(fn(v)) if v.size else default
-
-    demand, actual = a["demand_n"][mv], a["actual_n"][mv]
-    peak_dem = float(np.abs(demand).max()) if demand.size else 0.0
-    err = demand - actual
-    rms = float(np.sqrt(np.mean(err**2))) if err.size else nan
-    wdem = np.abs(a["speed_demand_rpm"][mv])
-    plateau = wdem.max() if wdem.size else 0.0
-    on_plateau = wdem >= 0.995 * plateau if plateau > 0 else np.zeros(0, bool)
-    drive = a["drive"][mv]
-    active = drive[(drive == DriveMode.GROUNDED) | (drive == DriveMode.CDM)]
-    switches = int(np.count_nonzero(np.diff(active) != 0)) if active.size else 0
-    acu_moving = np.flatnonzero(mv & (a["acu_moving"] > 0.5))
-    brake_speed = (float(a["speed_rpm"][acu_moving[-1]])
-                   if t_end is not None and acu_moving.size else nan)
-    return {
-        "completed": 1.0 if t_end is not None else 0.0,
-        "stroke_time_s": (t_end - t_cmd) if t_end is not None else nan,
-        "stroke_mm": abs(x1 - x0) * 1e3,
-        "peak_phase_current_arms": over("irms", np.max),
-        "plateau_speed_rpm": float(np.median(a["speed_rpm"][mv][on_plateau]))
-        if on_plateau.any() else nan,
-        "peak_speed_rpm": over("speed_rpm", lambda v: np.abs(v).max()),
-        "brake_speed_rpm": brake_speed,
-        "force_tracking_rms_pct": 100.0 * rms / peak_dem if peak_dem > 0 else nan,
-        "force_tracking_max_n": float(np.abs(err).max()) if err.size else nan,
-        "peak_force_n": over("actual_n", lambda v: np.abs(v).max()),
-        "peak_supply_current_a": max(tr.supply_i) if tr.supply_i else nan,
-        "min_bus_voltage_v": min(tr.supply_v) if tr.supply_v else nan,
-        "mode_switches": float(switches),
-        "grounded_fraction_pct": 100.0 * float(np.mean(drive == DriveMode.GROUNDED))
-        if drive.size else nan,
-        "energy_j": float(np.sum(a["vdc"][mv] * a["idc"][mv]) * dt),
-        "loop_lateness_p99_us": float(np.percentile(tr.lateness_us, 99))
-        if tr.lateness_us else nan,
-    }
 
 
 class BenchSession:
@@ -207,10 +135,11 @@ class BenchSession:
         self.nz = 0.0
         self.load_scale = 0.0  # 0..1 ramp of the demand
         self.loaded = False  # bypass closed, force loop in control
-        self._trace: _StrokeTrace | None = None
+        self._trace: StrokeTrace | None = None
         self._moving = False
         self._case = ""
         self._stroke = ""
+        self.ambient_c: float | None = None  # declared by the plan (None: the lab's 20 C)
         self._last_supply_t = -1.0
         self._supply = None  # latest SupplySample
         self._vset_programmed: float | None = None  # the last VSET this session sent
@@ -361,7 +290,7 @@ class BenchSession:
             tr.add(t, fb.position_m, fb.speed_rpm, fb.speed_demand_rpm,
                    fb.phase_current_arms, fb.vdc_v, fb.idc_a, float(fb.drive_mode), f_dem,
                    ls.force_n, 1.0 if self._moving else 0.0,
-                   1.0 if fb.acu_mode in _ACU_MOVING else 0.0)  # in NAMES order
+                   1.0 if fb.acu_mode in ACU_MOVING else 0.0)  # in NAMES order
             if self._moving:
                 tr.lateness_us.append(timing.lateness_us)
                 if new_supply:
@@ -374,9 +303,24 @@ class BenchSession:
                            "force_n": ls.force_n, "moving": self._moving})
 
     def _phase(self, phase: str, nz: float = 0.0, vdc: float = 0.0) -> None:
-        self.log.write("/case", self.t, {"t_s": self.t, "case": self._case,
-                                         "stroke": self._stroke, "phase": phase,
-                                         "nz": nz, "vdc_v": vdc})
+        msg = {"t_s": self.t, "case": self._case, "stroke": self._stroke, "phase": phase,
+               "nz": nz, "vdc_v": vdc}
+        if self.ambient_c is not None:  # only a plan that states one: old logs unchanged
+            msg["ambient_c"] = self.ambient_c
+        self.log.write("/case", self.t, msg)
+
+    def ambient(self, ambient_c: float) -> None:
+        """The ambient of what follows [degC] (plan range ``ambient_c``), in every /case
+        message from now on. In simulation the EMA is soaked there; this bench drives no
+        climatic chamber, so on hardware the log's events say the lab's must hold it."""
+        self.ambient_c = check_range("ambient_c", ambient_c)
+        world = getattr(self.bench, "world", None)
+        if world is not None:
+            world.set_ambient(self.ambient_c)
+            self.log.event(self.t, 2, f"ambient {ambient_c:g} C (the simulated EMA soaked)")
+        else:
+            self.log.event(self.t, 3, f"ambient {ambient_c:g} C declared by the plan: this "
+                                      "bench drives no climatic chamber; the lab's must hold it")
 
     # --- the API plans use ------------------------------------------------------------
     def supply(self, vdc: float, current_limit_a: float, settle_s: float = 0.5) -> None:
@@ -452,7 +396,7 @@ class BenchSession:
         t_arm = self.t
         self._run_ramp(lambda: min(1.0, (self.t - t_arm) / ARM_S), ARM_S, "arming")
         # 2. move.
-        self._trace = _StrokeTrace()
+        self._trace = StrokeTrace()
         x0 = acu.feedback().position_m
         end_mode = AcuMode.DOWN if direction == "extend" else AcuMode.UP
         acu.command(AcuCmd.MOVE_DOWN if direction == "extend" else AcuCmd.MOVE_UP)
@@ -569,6 +513,9 @@ def run_plan(session: BenchSession, plan) -> None:
     """A TOML plan as bench API calls: per case, supply then its strokes."""
     for case in plan.cases:
         try:
+            amb = 20.0 if case.ambient_c is None else case.ambient_c
+            if amb != (20.0 if session.ambient_c is None else session.ambient_c):
+                session.ambient(amb)
             session.supply(case.vdc, case.current_limit_a, settle_s=plan.settle_s)
             for st in case.strokes:
                 session.stroke(st.direction, case.nz, timeout_s=st.timeout_s,

@@ -124,13 +124,17 @@ def cmd_plan_check(args: argparse.Namespace) -> int:
              for w in line.split()]
     t = Table(title=f"{rep['n_cases']} cases, {rep['n_strokes']} strokes",
               collapse_padding=True)
-    for col in ("case", "Nz", "Vdc", "ISET", "stroke", "timeout"):
+    # The ambient only when a case states one (the lab's 20 C otherwise, as before)
+    ambient = any(c["ambient_c"] is not None for c in rep["cases"])
+    for col in ("case", "Nz", "Vdc", "ISET", *(("ambient",) if ambient else ()), "stroke",
+                "timeout"):
         t.add_column(col, no_wrap=True)
     t.add_column("criteria", min_width=max(map(len, words), default=8))
     for c in rep["cases"]:
+        amb = (f"{20.0 if c['ambient_c'] is None else c['ambient_c']:g} C",) if ambient else ()
         for s in c["strokes"]:
             t.add_row(c["name"], f"{c['nz']:g}", f"{c['vdc']:g} V", f"{c['current_limit_a']:g} A",
-                      s["direction"], f"{s['timeout_s']:g} s", "\n".join(s["criteria"]))
+                      *amb, s["direction"], f"{s['timeout_s']:g} s", "\n".join(s["criteria"]))
     con.print(t)
     return EXIT_OK
 

@@ -457,6 +457,7 @@ class StrokeWindow:
     t_end_s: float | None  # run time of the next /case message [s]; None: the log ends
     judged: bool  # that next message is the stroke's "judged"
     end_phase: str | None = None  # the phase of that next message (None: the log ends)
+    ambient_c: float = 20.0  # the case's declared ambient [degC] (20: none declared)
 
     @property
     def closed(self) -> bool:
@@ -477,5 +478,6 @@ def stroke_windows(cases: list[dict[str, Any]]) -> list[StrokeWindow]:
                                 float("nan") if vdc is None else float(vdc), float(c["t_s"]),
                                 None if nxt is None else float(nxt["t_s"]),
                                 nxt is not None and nxt.get("phase") == "judged",
-                                None if nxt is None else str(nxt.get("phase"))))
+                                None if nxt is None else str(nxt.get("phase")),
+                                float(c.get("ambient_c", 20.0))))
     return out

@@ -147,7 +147,9 @@ CASE = _object("Case", "A case/stroke changing phase: cut the log into strokes w
                      "closes: no criteria were judged)", CASE_PHASES),
     "nz": _number("load factor Nz of the case [g]"),
     "vdc_v": _number("bus voltage programmed for the case [V]"),
-})
+    "ambient_c": _number("ambient temperature the plan declared for the case [degC] "
+                         "(absent: none declared, the lab's 20 C)"),
+}, optional=("ambient_c",))
 # Foxglove reads only "properties", so the per-measurement schema under
 # additionalProperties is free to say what is true: value and limits may be null.
 MEASURED = {

@@ -20,6 +20,8 @@ TOML plan format::
     stroke_timeout_s = 40.0      # a stroke not at its end stop by then is stopped [s],
                                  # 0 < t <= 600
     strokes = ["extend", "retract"]   # the default: one extension, then one retraction
+    ambient_c = 20.0             # ambient temperature [degC], -40..70 (default 20, the
+                                 # lab); another one is a climatic chamber's soak
 
     [defaults.criteria]          # limits for every stroke of every case
     completed = { equals = 1 }
@@ -32,6 +34,7 @@ TOML plan format::
     current_limit_a = 30.0       # required here unless given in [defaults]
     stroke_timeout_s = 40.0      # required here unless given in [defaults]
     strokes = ["extend"]         # optional: overrides [defaults].strokes
+    ambient_c = -20.0            # optional: overrides [defaults].ambient_c
     [case.criteria]              # merged over [defaults.criteria], case wins per key
     stroke_time_s = { max = 9.0 }
     stroke_mm = { min = 230, max = 236 }
@@ -106,13 +109,15 @@ class Stroke:
 @dataclass(frozen=True)
 class Case:
     """One operating condition: load factor ``nz`` (x F_1g), supply ``vdc`` [V] and its
-    current limit ``current_limit_a`` [A], and the strokes run at it in order."""
+    current limit ``current_limit_a`` [A], the ambient temperature ``ambient_c`` [degC]
+    (None: not stated, the lab's 20 C), and the strokes run at it in order."""
 
     name: str
     nz: float
     vdc: float
     current_limit_a: float
     strokes: tuple[Stroke, ...]
+    ambient_c: float | None = None
 
 
 @dataclass(frozen=True)
@@ -143,9 +148,9 @@ class Plan:
 
 _TOP_KEYS = ("plan", "defaults", "case", "fault", "interlocks")
 _PLAN_KEYS = ("name", "description", "settle_s")
-_DEFAULT_KEYS = ("current_limit_a", "stroke_timeout_s", "strokes", "criteria")
+_DEFAULT_KEYS = ("current_limit_a", "stroke_timeout_s", "strokes", "ambient_c", "criteria")
 _CASE_KEYS = ("name", "nz", "vdc", "current_limit_a", "stroke_timeout_s", "strokes",
-              "criteria")
+              "ambient_c", "criteria")
 ANY_NUMBER = Range(-math.inf, math.inf)  # a criterion's bound: any finite number
 _LIMIT_KEYS = ("min", "max", "equals", "direction")
 
@@ -280,7 +285,9 @@ def _case(r: _Reader, n: int, raw: Any, defaults: dict[str, Any],
         Stroke(d, vals["stroke_timeout_s"],
                tuple(lim for lims in merged.values() for lim in lims if lim.applies_to(d)))
         for d in directions)
-    return Case(name, vals["nz"], vals["vdc"], vals["current_limit_a"], strokes)
+    ambient = (r.ranged(f"{where}.ambient_c", "ambient_c", tab["ambient_c"])
+               if "ambient_c" in tab else defaults.get("ambient_c"))
+    return Case(name, vals["nz"], vals["vdc"], vals["current_limit_a"], strokes, ambient)
 
 
 def _parse_toml(source: str, path: Path, text: str) -> Plan:
@@ -307,7 +314,8 @@ def _parse_toml(source: str, path: Path, text: str) -> Plan:
     dtab = r.table("[defaults]", doc.get("defaults", {}))
     r.known("[defaults]", dtab, _DEFAULT_KEYS)
     defaults: dict[str, Any] = {k: r.ranged(f"[defaults].{k}", k, dtab[k])
-                                for k in ("current_limit_a", "stroke_timeout_s") if k in dtab}
+                                for k in ("current_limit_a", "stroke_timeout_s", "ambient_c")
+                                if k in dtab}
     defaults["strokes"] = (r.directions("[defaults].strokes", dtab["strokes"])
                            if "strokes" in dtab else DIRECTIONS)
     default_criteria = (r.criteria("[defaults.criteria]", dtab["criteria"])
@@ -383,11 +391,12 @@ def plan_report(plan: Plan | ScriptOutline) -> dict[str, Any]:
     """A checked plan as plain (JSON-ready) data for ``hil plan check``.
 
     A TOML plan gives ``kind = "data"``, name, description, source, ``settle_s`` [s],
-    ``n_cases``, ``n_strokes`` and per case its nz, vdc [V], current_limit_a [A] and
-    strokes (direction, timeout_s [s], criteria as text). A script gives ``kind =
-    "script"`` with ``n_cases``/``n_strokes``/``cases`` = None (it decides them as it
-    runs), ``checked`` (what checking it meant), ``bench_calls`` (its literal bench calls)
-    and ``computed`` (NAME/DESCRIPTION only a run evaluates).
+    ``n_cases``, ``n_strokes`` and per case its nz, vdc [V], current_limit_a [A],
+    ambient_c [degC] (None: not stated) and strokes (direction, timeout_s [s], criteria
+    as text). A script gives ``kind = "script"`` with ``n_cases``/``n_strokes``/``cases``
+    = None (it decides them as it runs), ``checked`` (what checking it meant),
+    ``bench_calls`` (its literal bench calls) and ``computed`` (NAME/DESCRIPTION only a
+    run evaluates).
     """
     if isinstance(plan, ScriptOutline):
         return {"kind": "script", "name": plan.name, "description": plan.description,
@@ -402,6 +411,7 @@ def plan_report(plan: Plan | ScriptOutline) -> dict[str, Any]:
         "n_cases": len(plan.cases), "n_strokes": plan.n_strokes,
         "cases": [{
             "name": c.name, "nz": c.nz, "vdc": c.vdc, "current_limit_a": c.current_limit_a,
+            "ambient_c": c.ambient_c,
             "strokes": [{"direction": s.direction, "timeout_s": s.timeout_s,
                          "criteria": [lim.text for lim in s.limits]} for s in c.strokes],
         } for c in plan.cases],

@@ -25,6 +25,9 @@ RANGES: dict[str, Range] = {
     "current_limit_a": Range(0.0, 50.0, lo_incl=False, unit="A"),
     "stroke_timeout_s": Range(0.0, 600.0, lo_incl=False, unit="s"),
     "settle_s": Range(0.0, 60.0, unit="s"),
+    # A case's ambient: a climatic chamber's usual span (the actuator's operating range,
+    # -40 .. +70 C); the bench's is the lab's, 20 C, unless a plan says otherwise.
+    "ambient_c": Range(-40.0, 70.0, unit="degC"),
     # A script's bench.wait(seconds): as long as the longest stroke may take. A longer
     # wait is a plan that never ends (wait(1e9) is 31 years of run time, or hours of CPU
     # in virtual time), not a test.
@@ -32,7 +35,8 @@ RANGES: dict[str, Range] = {
 }
 MEANINGS = {"nz": "vertical load factor", "vdc": "supply voltage (the HP 6032A's range)",
             "current_limit_a": "supply current limit ISET", "stroke_timeout_s": "stroke timeout",
-            "settle_s": "settling wait before a stroke", "wait_s": "a script's wait"}
+            "settle_s": "settling wait before a stroke", "wait_s": "a script's wait",
+            "ambient_c": "ambient temperature of the case (a climatic chamber) [degC]"}
 
 
 def check_range(key: str, value: float, where: str = "bench API") -> float:

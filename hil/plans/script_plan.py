@@ -41,21 +41,22 @@ SCRIPT_CHECKS = (
     "run(bench) defined with def at the top level: a plain function of one argument",
     "NAME and DESCRIPTION, where they are literals",
     "every imported package is installed (found, not imported)",
-    "every bench.supply/stroke/wait call with literal arguments, against the plan ranges "
+    "every bench.supply/stroke/wait/ambient call with literal arguments, against the plan ranges "
     "and this bench",
 )
 # The bench API's calls a check reads (hil.bench.session.BenchSession): positional
 # parameters in order, and the plan range of each numeric parameter.
 POSITIONAL = {"wait": ("seconds",), "stroke": ("direction", "nz"),
-              "supply": ("vdc", "current_limit_a", "settle_s")}
+              "supply": ("vdc", "current_limit_a", "settle_s"), "ambient": ("ambient_c",)}
 RANGE_OF = {"seconds": "wait_s", "nz": "nz", "timeout_s": "stroke_timeout_s", "vdc": "vdc",
-            "current_limit_a": "current_limit_a", "settle_s": "settle_s"}
+            "current_limit_a": "current_limit_a", "settle_s": "settle_s",
+            "ambient_c": "ambient_c"}
 
 
 @dataclass(frozen=True)
 class BenchCall:
     """A call of the bench API found in the script without running it: its ``line``,
-    ``method`` ("supply", "stroke" or "wait") and the values of its literal arguments by
+    ``method`` ("supply", "stroke", "wait" or "ambient") and the values of its literal arguments by
     parameter name (e.g. {"direction": "extend", "nz": 1.0})."""
 
     line: int

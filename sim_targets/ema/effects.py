@@ -216,3 +216,38 @@ def schema() -> dict[tuple[str, str], Range]:
 def off_values() -> dict[tuple[str, str], float]:
     """Every effect parameter at its off value: the nominal model."""
     return {(e.section, p.key): p.off for e in EFFECTS.values() for p in e.params}
+
+
+# --- a case's ambient temperature --------------------------------------------------------
+
+AMBIENT_C = 20.0  # the lab: the ambient at which every temperature of the library is given
+# The temperatures a cold (or hot) soak moves: a part at rest takes the ambient, so each
+# one's value in a parameter file is its temperature in the lab (20 C: the effect off)
+# and a case at another ambient shifts it by as much. Approximate: after a soak, before
+# the strokes warm anything (a winding's rise above ambient is kept, not modelled).
+AMBIENT_PARTS = (("winding_temperature", "t_winding_c"), ("magnet_temperature", "t_magnet_c"),
+                 ("friction", "temperature_c"))
+
+
+# The effects whose own size follows the ambient: friction's extra torque is scaled by the
+# bearings' temperature factor, as the nominal friction is. The others' temperatures are
+# given as the part's in the lab and a soak moves them with the nominal's (a winding's
+# extra resistance, a magnet's lost ke: the same at any ambient), or they have none. A soak
+# can tell an effect of this set from one that is not; it cannot tell two of the others
+# apart (it only moves the operating point).
+FOLLOWS_AMBIENT = frozenset({"friction"})
+
+
+def at_ambient(prm, ambient_c: float):
+    """``prm`` (an :class:`~sim_targets.ema.params.EmaParams`) for a case at ``ambient_c``
+    [degC]: the copper, magnet and bearing temperatures of :data:`AMBIENT_PARTS` moved by
+    ``ambient_c - 20``, each kept within its parameter's bounds. ``prm`` itself at 20."""
+    shift = float(ambient_c) - AMBIENT_C
+    if shift == 0.0:
+        return prm
+    changes = {}
+    for name, key in AMBIENT_PARTS:
+        par = EFFECTS[name].param(key)
+        t = prm[EFFECTS[name].section, key] + shift
+        changes[EFFECTS[name].section, key] = min(max(t, par.bounds.lo), par.bounds.hi)
+    return prm.with_values(changes, source=f"{prm.source} at {ambient_c:g} C ambient")

@@ -90,19 +90,31 @@ PROBE: dict[tuple[str, str], float] = {}
 SKIP_PARAMS = {("lock", "travel_mm"), ("friction", "temperature_c")}
 VISIBLE = 3  # an effect is visible on the plan when it moves at least this many cells
 
-# Extra runs the bench can run, as plan cases: (label, nz, vdc, direction, changes);
-# "changes" are parameter changes the run imposes on both models (an ambient temperature
-# needs a plan field the plan format does not have yet: marked as such).
+# Extra runs the bench can run, as plan cases: (label, nz, vdc, direction, ambient_c);
+# at another ambient than the lab's both models are soaked there (a plan's ambient_c:
+# effects.at_ambient moves the copper, magnet and bearing temperatures alike).
 CANDIDATES = (
-    ("retraction at Nz 1, 14 V", 1.0, 14.0, "retract", {}),
-    ("retraction at Nz 1, 32.2 V", 1.0, 32.2, "retract", {}),
-    ("extension at Nz 1, 14 V", 1.0, 14.0, "extend", {}),
-    ("retraction at Nz 0.5, 28 V", 0.5, 28.0, "retract", {}),
-    ("extension at Nz 0.5, 28 V", 0.5, 28.0, "extend", {}),
-    ("extension at Nz 2.5, 28 V", 2.5, 28.0, "extend", {}),
-    ("retraction at Nz 1, 28 V, ambient -20 C (needs a plan ambient)", 1.0, 28.0, "retract",
-     {("effect_friction", "temperature_c"): -20.0}),
+    ("retraction at Nz 1, 14 V", 1.0, 14.0, "retract", E.AMBIENT_C),
+    ("retraction at Nz 1, 32.2 V", 1.0, 32.2, "retract", E.AMBIENT_C),
+    ("extension at Nz 1, 14 V", 1.0, 14.0, "extend", E.AMBIENT_C),
+    ("retraction at Nz 0.5, 28 V", 0.5, 28.0, "retract", E.AMBIENT_C),
+    ("extension at Nz 0.5, 28 V", 0.5, 28.0, "extend", E.AMBIENT_C),
+    ("extension at Nz 2.5, 28 V", 2.5, 28.0, "extend", E.AMBIENT_C),
+    ("retraction at Nz 1, 28 V, ambient -20 C", 1.0, 28.0, "retract", -20.0),
 )
+
+
+def soaked(values: dict[tuple[str, str], float], ambient_c: float
+           ) -> dict[tuple[str, str], float]:
+    """Parameter ``values`` (changes over the nominal file) at ``ambient_c``, as
+    effects.at_ambient moves them: each part's temperature by ``ambient_c - 20``."""
+    if ambient_c == E.AMBIENT_C:
+        return dict(values)
+    out = dict(values)
+    for name, key in E.AMBIENT_PARTS:
+        k = (E.EFFECTS[name].section, key)
+        out[k] = values.get(k, E.EFFECTS[name].param(key).off) + ambient_c - E.AMBIENT_C
+    return out
 
 
 @dataclass(frozen=True)
@@ -358,15 +370,13 @@ def separate(runner: Runner, pair: dict) -> dict:
     """Score each candidate run: A at its default against B at its fitted values, in the
     candidate's own floor units (root sum square over its cells)."""
     out = []
-    for label, nz, vdc, d, changes in CANDIDATES:
+    for label, nz, vdc, d, ambient_c in CANDIDATES:
         s = [(nz, vdc, d)]
-        base = dict(changes)
+        base = soaked({}, ambient_c)  # the run's condition applies to every model
         nominal = runner.nominal(s, base)
         fl = floors(runner, s, base)
-        va = {**base, **E.switched_on(pair["a"])}
-        vb = {**base, **effect_values(pair["b"], pair["scale"])}
-        for key, v in changes.items():  # the run's condition applies to both models
-            va[key] = vb[key] = v
+        va = soaked(E.switched_on(pair["a"]), ambient_c)
+        vb = soaked(effect_values(pair["b"], pair["scale"]), ambient_c)
         ra, rb = runner.many([(va, s[0]), (vb, s[0])], nominal * 2)
         dz = (shifts([ra], nominal) - shifts([rb], nominal)) / fl
         k = int(np.argmax(np.abs(dz)))

@@ -51,6 +51,14 @@ class Plant:
         else:
             raise ValueError(f"start must be 'retracted' or 'extended', not {start!r}")
 
+    def set_ambient(self, ambient_c: float) -> None:
+        """Soak at ``ambient_c`` [degC]: the parameter slots become those of
+        :func:`~sim_targets.ema.effects.at_ambient` of the plant's (lab) parameters; the
+        state is kept. The temperature laws are per part (copper, magnets, bearings)."""
+        from .effects import at_ambient
+
+        self.p[:] = pack(at_ambient(self.params, ambient_c), self.fidelity)[0]
+
     @property
     def stroke(self) -> float:
         """Full rod stroke [m]."""

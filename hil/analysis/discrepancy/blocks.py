@@ -53,6 +53,7 @@ class StrokeBlocks:
     phase: np.ndarray  # stroke phase of the block (ramp, plateau, approach, creep, end)
     rod_minus_acu: np.ndarray  # LVDT minus the ACU's position [m] (NaN: no LVDT)
     supply: dict[str, np.ndarray] = field(default_factory=dict)  # 100 ms windows, see below
+    ambient_c: float = 20.0  # the case's ambient [degC]: the model's temperatures follow it
 
     @property
     def n(self) -> int:
@@ -130,7 +131,7 @@ def stroke_blocks(s: RecordedStroke, rms_window_s: float) -> StrokeBlocks | None
         cdm=(drive == "CDM").mean(axis=1), grounded=(drive == "GROUNDED").mean(axis=1),
         phase=phase,
         rod_minus_acu=(mean("rod_position_mm") - mean("position_mm")) * 1e-3,
-        supply=_supply_windows(s),
+        supply=_supply_windows(s), ambient_c=s.ambient_c,
     )
 
 

@@ -16,7 +16,6 @@ from hil.analysis.discrepancy.candidates import physical, with_fit
 from hil.analysis.discrepancy.gap import Gap, confirm_switching, gap
 from hil.analysis.discrepancy.model_file import write_model
 from hil.analysis.discrepancy.separate import separating_plan
-from hil.analysis.discrepancy.verdict import look_alike
 from hil.analysis.discrepancy.workflow import DiscrepancyError, Identification, identify
 from hil.analysis.records import RecordedStroke, recorded_strokes
 
@@ -26,7 +25,12 @@ EFFECT_SIGNAL = {
     "lock": "phase_current_arms, retraction start",
     "winding_temperature": "idc_a",
     "magnet_temperature": "phase_current_arms",
-    "friction": "phase_current_arms",
+    # A torque at the shaft, as an iron loss is (one form, one signal): the DC current,
+    # the power it costs. The rms phase current carries the extension's pulsing too,
+    # which the replay loses: on the separating runs of six-case seeds 0-3 (friction
+    # named each time, -5 .. +4 %) it shrank 39-43 %, the DC current 46-67 %; I chose
+    # after measuring both, and say so here and in docs/discrepancy.md.
+    "friction": "idc_a",
     # The extension's position: the pulsing's braking sets its speed, and the paper's gap
     # for this effect is when the drive turns continuous (docs/discrepancy.md). Its
     # braking current (the signature table's signal) is the pulsing's, whose phase the
@@ -131,11 +135,6 @@ def run(logs: list[str | Path], *, model: str | Path | None = None,
                                 for k, x in params.items()) + f"\n({v.reason}).")
             model_out = str(write_model(prm.source, v.effect, params,
                                         out_dir / f"model_{v.effect}.toml", note))
-    elif v.verdict == "ambiguous" and look_alike(v.rivals):
-        warnings.append(f"no separating plan: {v.rivals[0]} and {v.rivals[1]} differ only "
-                        "with the ambient temperature, which a plan cannot set; a run "
-                        "at another temperature, on a bench that has one, would tell them "
-                        "apart")
     elif v.verdict == "ambiguous" and out_dir is not None:
         fitted = {r: with_fit(prm, ident.fits[r]) for r in v.rivals[:2]}
         path, runs = separating_plan(v.rivals, fitted, ident.strokes, out_dir)

@@ -79,10 +79,17 @@ class Model:
     f_pwm: float  # [Hz]
     rms_window_s: float  # the ACU's rms meter time constant [s]
     stroke: float  # full stroke [m]
+    # The shaft friction's temperature factor (effect_physics.friction_temperature_factor
+    # of the bearings' temperature): it scales the friction effect's terms as the plant
+    # scales them. 1 in the lab.
+    k_friction: float = 1.0
+    prm: object = field(default=None, compare=False, repr=False)  # the parameters' source
+    _ambient: dict = field(default_factory=dict, compare=False, repr=False)  # at()'s cache
 
     @classmethod
     def from_params(cls, prm) -> Model:
         from sim_targets.ema import layout as L
+        from sim_targets.ema.effect_physics import friction_temperature_factor
         from sim_targets.ema.params import pack
 
         p, _ = pack(prm, "averaged")
@@ -92,7 +99,23 @@ class Model:
                    j=float(p[L.P_JBENCH]), inductance=float(p[L.P_L]), pole_pairs=float(p[L.P_ND]),
                    kx=float(p[L.P_KX]), k_lc=float(p[L.P_KLC]),
                    f_pwm=prm["electronics", "pwm_frequency"],
-                   rms_window_s=prm["simulation", "rms_window"], stroke=float(p[L.P_STROKE]))
+                   rms_window_s=prm["simulation", "rms_window"], stroke=float(p[L.P_STROKE]),
+                   k_friction=friction_temperature_factor(
+                       prm["effect_friction", "temperature_c"]), prm=prm)
+
+    def at(self, ambient_c: float) -> Model:
+        """This model for a stroke at ``ambient_c`` [degC] (its copper, magnets and
+        bearings soaked there: sim_targets.ema.effects.at_ambient); itself at 20 C.
+        Approximate for two columns: the winding's and the magnet's per kelvin use the
+        soaked R and ke (the local sensitivity), ~15 % small for the winding at -20 C;
+        no separating plan soaks for those effects (effects.FOLLOWS_AMBIENT)."""
+        from sim_targets.ema.effects import AMBIENT_C, at_ambient
+
+        if ambient_c == AMBIENT_C or self.prm is None:
+            return self
+        if ambient_c not in self._ambient:
+            self._ambient[ambient_c] = Model.from_params(at_ambient(self.prm, ambient_c))
+        return self._ambient[ambient_c]
 
     def eta(self, f: np.ndarray) -> np.ndarray:
         return self.eta_inf + (self.eta0 - self.eta_inf) * np.exp(-np.abs(f) / self.sigma_f)
@@ -151,9 +174,10 @@ def continuous_cdm(b: StrokeBlocks) -> np.ndarray:
     return (b.cdm >= 1.0) & np.concatenate([[False], b.cdm[:-1] >= 1.0])
 
 
-def power_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
+def power_rows(m0: Model, blocks: list[StrokeBlocks]) -> Rows:
     out = []
     for k, b in enumerate(blocks):
+        m = m0.at(b.ambient_c)
         sel = b.moving & np.isfinite(b.p_dc) & np.isfinite(b.s2)
         w, dw, f, s2 = b.w[sel], b.dw[sel], b.force[sel], b.s2[sel]
         eta = m.eta(f)
@@ -179,9 +203,10 @@ def power_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
             "nuisance:idc_offset": b.vdc[sel],
             # effects (one unit of each coefficient)
             "winding_temperature:dT": m.r * ALPHA_CU * s2,
-            "friction:coulomb_nm": np.clip(w / m.w_stiction, -1, 1) * w,
-            "friction:viscous_nms": w * w,
-            "friction:breakaway_nm": np.sign(w) * np.exp(-(w / W_STRIBECK) ** 2) * w,
+            "friction:coulomb_nm": m.k_friction * np.clip(w / m.w_stiction, -1, 1) * w,
+            "friction:viscous_nms": m.k_friction * w * w,
+            "friction:breakaway_nm": m.k_friction * np.sign(w) * np.exp(-(w / W_STRIBECK) ** 2)
+            * w,
             "backdrive_efficiency:dratio": np.where(aiding, -w * t_ideal * eta, 0.0),
             "iron_loss:hysteresis_w": np.abs(w) / W_REF,
             "iron_loss:eddy_w": (w / W_REF) ** 2,
@@ -194,12 +219,13 @@ def power_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
         cols["lock:distance_m"] = np.where(b.direction < 0, m.stroke - b.x[sel], np.inf)
         cols["lock:drive"] = np.where(b.direction < 0, np.abs(w) * m.kx / eta, 0.0)
         out.append((k, b, sel, b.p_dc[sel] - model, cols))
-    return _stack("power", out, m)
+    return _stack("power", out, m0)
 
 
-def voltage_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
+def voltage_rows(m0: Model, blocks: list[StrokeBlocks]) -> Rows:
     out = []
     for k, b in enumerate(blocks):
+        m = m0.at(b.ambient_c)
         continuous = continuous_cdm(b)
         # Not where V_dem reaches the bus (the applied voltage is then the bus voltage as
         # the ACU measures it: the balance would be about the bus sensor's offset, not
@@ -221,16 +247,17 @@ def voltage_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
             "inverter_drop:r_on_ohm": 2.0 * i,
         }
         out.append((k, b, sel, applied - model, cols))
-    return _stack("voltage", out, m)
+    return _stack("voltage", out, m0)
 
 
-def torque_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
+def torque_rows(m0: Model, blocks: list[StrokeBlocks]) -> Rows:
     """The torque balance's rows: continuous CDM (this block and the one before), motoring
     (as the voltage balance's), every torque signed along the motion. The mechanical
     terms are the power balance's divided by ``|w|``; the electrical ones (R, the
     inverter's drop, the winding's temperature, the DC-current offset) are not in it."""
     out = []
     for k, b in enumerate(blocks):
+        m = m0.at(b.ambient_c)
         continuous = continuous_cdm(b)
         sel = (continuous & b.moving & (b.p_dc > P_MOTORING_W) & (np.abs(b.w) > 100 * RPM)
                & np.isfinite(b.s2))
@@ -261,9 +288,9 @@ def torque_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
             # stands on the measured side here, hence the sign.
             "magnet_temperature:dT": -2.0 * m.ke * BETA_NDFEB * i,
             # the mechanical ones: the power balance's over |w|
-            "friction:coulomb_nm": np.abs(np.clip(w / m.w_stiction, -1, 1)),
-            "friction:viscous_nms": np.abs(w),
-            "friction:breakaway_nm": np.exp(-(w / W_STRIBECK) ** 2),
+            "friction:coulomb_nm": m.k_friction * np.abs(np.clip(w / m.w_stiction, -1, 1)),
+            "friction:viscous_nms": m.k_friction * np.abs(w),
+            "friction:breakaway_nm": m.k_friction * np.exp(-(w / W_STRIBECK) ** 2),
             "backdrive_efficiency:dratio": np.where(aiding, -sgn * t_ideal * eta, 0.0),
             "iron_loss:hysteresis_w": np.full(w.size, 1.0 / W_REF),
             "iron_loss:eddy_w": np.abs(w) / W_REF**2,
@@ -272,7 +299,7 @@ def torque_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
         cols["lock:distance_m"] = np.where(b.direction < 0, m.stroke - b.x[sel], np.inf)
         cols["lock:drive"] = np.where(b.direction < 0, m.kx / eta, 0.0)
         out.append((k, b, sel, 2.0 * m.ke * i - model, cols))
-    return _stack("torque", out, m)
+    return _stack("torque", out, m0)
 
 
 def supply_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
@@ -295,16 +322,17 @@ def supply_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
                  "source_resistance:r_source_ohm": np.concatenate(cols)})
 
 
-def rod_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
+def rod_rows(m0: Model, blocks: list[StrokeBlocks]) -> Rows:
     out = []
     for k, b in enumerate(blocks):
+        m = m0.at(b.ambient_c)
         sel = np.isfinite(b.rod_minus_acu) & (b.phase != "end")
         f = b.force[sel]
         model = f / m.k_lc
         cols = {"nuisance:offset": np.ones(int(sel.sum())),
                 "backlash:backlash_mm": 0.5e-3 * np.sign(f)}
         out.append((k, b, sel, b.rod_minus_acu[sel] - model, cols))
-    return _stack("rod", out, m)
+    return _stack("rod", out, m0)
 
 
 def _stack(name: str, parts, m: Model) -> Rows:

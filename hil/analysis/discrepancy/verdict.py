@@ -66,10 +66,8 @@ RIVAL_SHARE = 0.10
 # was named iron_loss at 5.3 %). Within RIVAL_SHARE of each other they are ambiguous.
 LOOK_ALIKE = (frozenset({"friction", "iron_loss"}),)
 def look_alike(rivals: list[str]) -> bool:
-    """The two leading rivals are a :data:`LOOK_ALIKE` pair: no plan the bench can run
-    tells them apart, so none is written (their separating runs, six-case seeds 0-4 of
-    either hidden: one named the truth, one the other effect, the rest `ambiguous` or
-    `unexplained` again)."""
+    """The two leading rivals are a :data:`LOOK_ALIKE` pair: only a run at another ambient
+    temperature tells them apart (their separating plan has one: separate.choose)."""
     return frozenset(rivals[:2]) in LOOK_ALIKE
 
 
@@ -197,8 +195,8 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=()
               if f.score - best.score < band(f) and (f is best or not nested(f, best))
               and explained(f, none) >= EXPLAINED_MIN and not remaining.get(f.candidate)]
     if len(rivals) > 1:
-        alike = (" (one torque form at the shaft: no plan at one ambient temperature "
-                 "separates them, docs/effects.md)" if look_alike(rivals) else "")
+        alike = (" (one torque form at the shaft: only a run at another ambient "
+                 "temperature separates them, docs/effects.md)" if look_alike(rivals) else "")
         return Verdict("ambiguous", None, ranked, rivals=rivals,
                        reason=f"{' and '.join(rivals)} explain the record equally well "
                               f"(within {max(band(fits[r]) for r in rivals):.0f} of score)"
