@@ -6,7 +6,7 @@ import functools
 import uuid
 
 import pytest
-from plan_text import plan_toml
+from plan_text import averaged_run, plan_toml
 
 from sim_targets.ema import load, simulate_stroke
 
@@ -42,19 +42,7 @@ vdc = 28.0
 def nominal_log(tmp_path_factory):
     """One nominal case (extension + retraction) run on the simulated bench, averaged
     plant (~4 s), shared by every test that reads a real run log."""
-    from dataclasses import replace
-
-    from hil.bench.config import load_bench
-    from hil.bench.execute import execute
-    from hil.plans.plan_file import load_plan
-
-    d = tmp_path_factory.mktemp("nominal")
-    (d / "nominal.toml").write_text(NOMINAL_PLAN)
-    cfg = load_bench(None)
-    cfg = replace(cfg, simulation=replace(cfg.simulation, fidelity="averaged"))
-    outcome = execute(load_plan(d / "nominal.toml"), cfg, out_dir=d / "logs")
-    assert outcome.passed and len(outcome.results) == 2, outcome.summary()
-    return outcome.log_path
+    return averaged_run(tmp_path_factory.mktemp("nominal"), "nominal", NOMINAL_PLAN)
 
 
 @pytest.fixture(scope="session")

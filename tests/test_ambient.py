@@ -14,7 +14,7 @@ from hil.analysis.records import recorded_strokes
 from hil.analysis.replay import replay_commanded, replay_stroke
 from hil.logs.reader import iter_messages
 from sim_targets.ema import load
-from tests.plan_text import plan_toml
+from tests.plan_text import averaged_run, plan_toml
 
 COLD_PLAN = plan_toml("cold-soak", """\
 [[case]]
@@ -27,17 +27,7 @@ ambient_c = -20.0
 
 @pytest.fixture(scope="module")
 def cold_log(tmp_path_factory):
-    from hil.bench.config import load_bench
-    from hil.bench.execute import execute
-    from hil.plans.plan_file import load_plan
-
-    d = tmp_path_factory.mktemp("cold")
-    (d / "cold.toml").write_text(COLD_PLAN)
-    cfg = load_bench(None)
-    cfg = replace(cfg, simulation=replace(cfg.simulation, fidelity="averaged"))
-    outcome = execute(load_plan(d / "cold.toml"), cfg, out_dir=d / "logs")
-    assert outcome.passed and len(outcome.results) == 2, outcome.summary()
-    return outcome.log_path
+    return averaged_run(tmp_path_factory.mktemp("cold"), "cold", COLD_PLAN)
 
 
 def _plateau_current(s) -> float:
