@@ -15,7 +15,7 @@ two). When the best run is at another ambient than the lab's, the plan's cases a
 voltage are soaked there and those at the other voltage are at the lab's: the workflow
 fits at one temperature and judges at the other, and only friction follows the
 temperature, which is what tells two effects of one form apart (friction and an iron
-loss, docs/effects.md; measured against three other layouts of the same soaked run,
+loss, docs/effects.md; measured against four other layouts of the same soaked run,
 docs/discrepancy.md). The plan is an ordinary TOML plan: ``hil plan check`` accepts it,
 ``hil run`` and ``hil synth`` run it (a simulated bench soaks the EMA at each case's
 ``ambient_c``; a real one needs a climatic chamber).
