@@ -2,11 +2,11 @@
 
 :class:`BenchSession` is the bench API that plans use, scripted or TOML alike:
 ``supply(vdc, current_limit_a)``, ``stroke(direction, nz, ...)``, ``wait(s)``,
-``check(name, value, ...)``, ``safe()``. Each call runs the bench loop (:mod:`hil.bench.loop`)
-until its phase is over; every tick the loop reads the ACU and the load servo, checks the
-interlocks, closes the force loop, commands the valve and logs. A TOML plan is turned
-into those same calls (:func:`run_plan`), so both kinds run through one runner and land
-in one log.
+``ambient(t_c)``, ``check(name, value, ...)``, ``safe()``. Each call runs the bench loop
+(:mod:`hil.bench.loop`) until its phase is over; every tick the loop reads the ACU and
+the load servo, checks the interlocks, closes the force loop, commands the valve and
+logs. A TOML plan is turned into those same calls (:func:`run_plan`), so both kinds run
+through one runner and land in one log.
 
 A stroke, as on the bench of seed 000 section 3:
 
