@@ -31,6 +31,21 @@ def test_the_model_file_changes_only_the_effect_values(tmp_path):
     assert not list(tmp_path.glob("*.tmp"))
 
 
+def test_a_value_fitted_onto_its_bound_is_put_on_it_not_refused(tmp_path):
+    """Measured in CI's iron-loss run: a coefficient on its bound mapped to eddy_w =
+    -2.2e-16, and the own-model step's parameter file was refused (0 <= eddy_w)."""
+    from hil.analysis.discrepancy.candidates import on_bounds
+    from sim_targets.ema.params import ParameterError
+
+    got = on_bounds("iron_loss", {"hysteresis_w": 3.0, "eddy_w": -2.220446049250313e-16})
+    assert got == {"hysteresis_w": 3.0, "eddy_w": 0.0}
+    assert on_bounds("backdrive_efficiency", {"ratio": 1.2 + 1e-15}) == {"ratio": 1.2}
+    assert on_bounds("iron_loss", {"eddy_w": -1e-3}) == {"eddy_w": -1e-3}  # not rounding
+    write_model(DEFAULT_PATH, "iron_loss", got, tmp_path / "m.toml", "on its bound")
+    with pytest.raises(ParameterError, match="eddy_w"):
+        write_model(DEFAULT_PATH, "iron_loss", {"eddy_w": -1e-3}, tmp_path / "n.toml", "x")
+
+
 def _clean(capsys, argv, *needles):
     assert main(argv) == 3
     err = capsys.readouterr().err

@@ -278,9 +278,39 @@ def test_backlash_is_a_dead_zone_in_series_with_the_load_cell():
         assert offset == pytest.approx(sign * b / 2 + f / klc, abs=edge / 2 + 1e-6)
 
 
+@pytest.mark.parametrize("fidelity", ["switching", "averaged"])
+@pytest.mark.parametrize("direction", ["extend", "retract"])
+def test_friction_band_works_against_the_motion_inside_its_band_only(fidelity, direction):
+    """The effect outside the library: 400 N over 85-115 mm (and the 2 mm edges, half
+    each) is 400 N x 32 mm = 12.8 J per stroke, either way; in a 28 V retraction the DC
+    current rises across the band (+1.06 A measured) and nowhere else; energy balanced."""
+    prm = load()
+    on = prm.with_values(effects.switched_on("friction_band"))
+    assert on.effects == ["friction_band"] and "friction_band" not in effects.EFFECTS
+    a = simulate_stroke(prm, nz=1.0, vdc=28.0, direction=direction, fidelity=fidelity)
+    b = simulate_stroke(on, nz=1.0, vdc=28.0, direction=direction, fidelity=fidelity)
+    assert a.energy["lock_work_j"] == 0.0
+    assert b.energy["lock_work_j"] == pytest.approx(400.0 * 32e-3, rel=0.01)
+    assert b.energy["balance_error"] < 0.01
+    if direction == "retract":
+        def idc(r, lo, hi):  # mean DC current [A] while the rod is between lo and hi [mm]
+            x = r.trace["rod_position_mm"]
+            return float(r.trace["dc_current_a"][(x > lo) & (x < hi)].mean())
+
+        assert 0.8 < idc(b, 90, 110) - idc(a, 90, 110) < 1.4  # ~ F v / (V eta)
+        assert abs(idc(b, 130, 200) - idc(a, 130, 200)) < 0.05
+
+
+def test_a_friction_band_that_ends_before_it_starts_is_refused():
+    with pytest.raises(ValueError, match=r"\[effect_friction_band\].to_mm must exceed from_mm"):
+        load().with_values({("effect_friction_band", "force_n"): 400.0,
+                            ("effect_friction_band", "from_mm"): 120.0,
+                            ("effect_friction_band", "to_mm"): 100.0})
+
+
 # --- all of them at once ---------------------------------------------------------------------
 
-ALL_ON = {k: v for n in effects.EFFECTS for k, v in effects.switched_on(n).items()}
+ALL_ON = {k: v for n in effects.ALL for k, v in effects.switched_on(n).items()}  # + the band
 
 
 @pytest.mark.parametrize("fidelity, direction", [pytest.param("switching", "retract",
@@ -289,7 +319,7 @@ ALL_ON = {k: v for n in effects.EFFECTS for k, v in effects.switched_on(n).items
                                                  ("averaged", "extend")])
 def test_energy_balance_closes_with_every_effect_on(fidelity, direction):
     prm = load().with_values(ALL_ON)
-    assert set(prm.effects) == set(effects.EFFECTS)
+    assert set(prm.effects) == set(effects.ALL)
     r = simulate_stroke(prm, nz=1.5, vdc=22, direction=direction, fidelity=fidelity)
     assert r.metrics["completed"]
     e = r.energy

@@ -19,7 +19,7 @@ from hil.bench.synth import (
 )
 from hil.cli import main
 from sim_targets.ema import load
-from sim_targets.ema.effects import EFFECTS
+from sim_targets.ema.effects import ALL, OUTSIDE
 
 ROOT = Path(__file__).resolve().parents[1]
 PLAN = """\
@@ -41,8 +41,9 @@ vdc = VDC
 def test_list_effects_json_is_the_registry(capsys):
     assert main(["synth", "--list-effects", "--json"]) == 0
     lib = {e["name"]: e for e in json.loads(capsys.readouterr().out)["effects"]}
-    assert list(lib) == list(EFFECTS)
-    for name, eff in EFFECTS.items():
+    assert list(lib) == list(ALL)  # the library's, then the one outside it
+    assert [n for n, e in lib.items() if not e["in_library"]] == list(OUTSIDE)
+    for name, eff in ALL.items():
         got = lib[name]
         assert got["description"] == eff.description and got["section"] == eff.section
         assert [p["key"] for p in got["params"]] == [p.key for p in eff.params]
@@ -55,7 +56,7 @@ def test_list_effects_json_is_the_registry(capsys):
 def test_list_effects_table_names_every_effect_and_parameter(capsys):
     assert main(["synth", "--list-effects"]) == 0
     text = capsys.readouterr().out
-    for eff in EFFECTS.values():
+    for eff in ALL.values():
         assert eff.name in text
         for p in eff.params:
             assert p.key in text and f"{p.default:g}" in text
@@ -72,11 +73,11 @@ def test_help_says_which_fidelity_is_the_default_and_why(capsys):
 
 # --- the truth model, for every effect of the registry -----------------------------------
 
-@pytest.mark.parametrize("name", list(EFFECTS))
+@pytest.mark.parametrize("name", list(ALL))
 def test_every_effect_switches_on_in_the_truth_at_its_default(name):
     nominal = load()
     effects = parse_effects([name])
-    eff = EFFECTS[name]
+    eff = ALL[name]
     assert effects == {name: {p.key: p.default for p in eff.params}}
     errors, _ = draw_errors(nominal, 3.0, seed=1)
     truth = truth_model(nominal, effects, errors)

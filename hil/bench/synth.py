@@ -127,12 +127,12 @@ def draw_errors(nominal, pct: float, seed: int) -> tuple[dict[tuple[str, str], f
 def truth_model(nominal, effects: dict[str, dict[str, float]],
                 errors: dict[tuple[str, str], float]):
     """The plant that makes the data: ``nominal`` with ``errors`` and ``effects`` on."""
-    from sim_targets.ema.effects import EFFECTS
+    from sim_targets.ema.effects import ALL
     from sim_targets.ema.params import ParameterError
 
     changes = dict(errors)
     for name, values in effects.items():
-        changes.update({(EFFECTS[name].section, k): v for k, v in values.items()})
+        changes.update({(ALL[name].section, k): v for k, v in values.items()})
     try:
         return nominal.with_values(changes, source="hil synth truth (withheld)")
     except ParameterError as exc:  # e.g. a nominal file too close to a bound for the PCT
@@ -192,7 +192,8 @@ def synthesize(plan, cfg: BenchConfig, *, log_path: str | Path,
 
 def _truth_doc(plan, cfg: BenchConfig, log_path: Path, nominal, effects, errors, capped,
                pct: float, sensors) -> dict[str, Any]:
-    from sim_targets.ema.effects import EFFECTS
+    from sim_targets.ema.effects import ALL as EFFECTS  # the library's and any outside it
+    from sim_targets.ema.effects import OUTSIDE
 
     units = _units(nominal.source)
     return {
@@ -203,6 +204,7 @@ def _truth_doc(plan, cfg: BenchConfig, log_path: Path, nominal, effects, errors,
         "seed": sensors.seed, "fidelity": cfg.simulation.fidelity,
         "nominal_params": nominal.source,
         "effects": [{"name": name, "section": EFFECTS[name].section,
+                     "in_library": name not in OUTSIDE,
                      "description": EFFECTS[name].description,
                      "params": {k: {"value": v, "unit": EFFECTS[name].param(k).unit,
                                     "default": EFFECTS[name].param(k).default,

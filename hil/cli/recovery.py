@@ -10,10 +10,12 @@ averaged plant: dozens of runs), then :func:`hil.analysis.discrepancy.run.run` w
 nominal model, then three figures:
 
 * ``named``: the verdict is ``effect`` with the truth's name (or ``none`` when nothing
-  was hidden). ``ambiguous`` with the truth among the rivals counts only once the
-  separating plan the workflow wrote, synthesised with the same truth (effect, magnitude,
-  seed), gives ``effect`` with its name (:func:`resolve`); the figures below are then
-  the separating run's.
+  was hidden; for an effect outside the library, ``unexplained`` with its first region
+  where the effect acts, :func:`located`; ``--effects all`` is the library's).
+  ``ambiguous`` with the truth among the rivals counts only once the separating plan
+  the workflow wrote, synthesised with the same truth (effect, magnitude, seed), gives
+  ``effect`` with its name (:func:`resolve`); the figures below are then the separating
+  run's.
 * ``param_error``: relative error of the effect's **magnitude** (:func:`magnitude`): one
   physical number per effect, because an effect with several parameters (friction's
   Coulomb, viscous and breakaway torques) can trade them against each other on a plan and
@@ -111,6 +113,22 @@ def synth_and_run(effect: str, seed: int, plan: str, d: Path):
     return run([log], out=d / "disc", confirm=False), read_truth(truth_path(log))
 
 
+def located(effect: str, truth: dict, verdict) -> bool:
+    """An effect outside the library (:data:`~sim_targets.ema.effects.OUTSIDE`) is found
+    when the verdict is ``unexplained`` and its first region is where the effect acts:
+    for the friction band, the bin of rod travel that holds the whole band."""
+    import re
+
+    if verdict.verdict != "unexplained" or not verdict.remaining:
+        return False
+    (hidden,) = [e for e in truth["effects"] if e["name"] == effect]
+    par = {k: float(x["value"]) for k, x in hidden["params"].items()}
+    if effect == "friction_band":
+        m = re.search(r"rod at (\d+)-(\d+) mm", verdict.remaining[0].name)
+        return bool(m) and float(m[1]) <= par["from_mm"] and par["to_mm"] <= float(m[2])
+    raise ValueError(f"no location rule for the outside effect {effect!r}")
+
+
 def resolve(effect: str, seed: int, res, d: Path):
     """An ``ambiguous`` result: its separating plan synthesised with the same truth and
     seed, and the workflow's result on that log (or None without a plan)."""
@@ -123,13 +141,14 @@ def one(effect: str, seed: int, plan: str, out: str) -> Outcome:
     import time
 
     from hil.analysis.discrepancy.run import EFFECT_SIGNAL
+    from sim_targets.ema.effects import OUTSIDE
 
     t0 = time.perf_counter()
     d = Path(out) / f"{effect}-{seed}"
     res, truth = synth_and_run(effect, seed, plan, d)
     v = res.ident.verdict
-    if effect == "none":
-        right = v.verdict == "none"
+    if effect == "none" or effect in OUTSIDE:  # nothing to name: none, or unexplained there
+        right = v.verdict == "none" if effect == "none" else located(effect, truth, v)
         return Outcome(effect, seed, v.verdict, v.effect, v.rivals, right, math.nan,
                        math.nan, right, time.perf_counter() - t0)
     resolved = resolved_named = None

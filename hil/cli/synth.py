@@ -146,17 +146,19 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def library() -> list[dict]:
-    """The effect library as plain data (``--list-effects --json``)."""
-    from sim_targets.ema.effects import EFFECTS
+    """The effect library as plain data (``--list-effects --json``), then the effects
+    outside it (``in_library`` false: the plant renders them, ``hil discrepancy`` has no
+    term for them)."""
+    from sim_targets.ema.effects import ALL, OUTSIDE
 
     return [{"name": e.name, "description": e.description, "section": e.section,
-             "source": e.source,
+             "source": e.source, "in_library": e.name not in OUTSIDE,
              "params": [{"key": p.key, "unit": p.unit, "default": p.default, "off": p.off,
                          "min": p.bounds.lo, "max": p.bounds.hi,
                          "min_inclusive": p.bounds.lo_incl, "max_inclusive": p.bounds.hi_incl,
                          "bounds": p.bounds.text(p.key), "note": p.note}
                         for p in e.params]}
-            for e in EFFECTS.values()]
+            for e in ALL.values()]
 
 
 def _list_effects(as_json: bool) -> int:
@@ -167,13 +169,17 @@ def _list_effects(as_json: bool) -> int:
     con = Console()
     if not con.is_terminal:
         con.width = max(con.width, 140)
-    t = Table(title=f"effect library: {len(lib)} effects, each off in the nominal model "
-                    "(--effect NAME switches one on at its default)")
+    n_in = sum(e["in_library"] for e in lib)
+    t = Table(title=f"effect library: {n_in} effects, each off in the nominal model "
+                    "(--effect NAME switches one on at its default); below the line, "
+                    f"{len(lib) - n_in} outside the library: the plant renders it, hil "
+                    "discrepancy has no term for it (the control of its 'unexplained')")
     for col in ("effect", "description", "parameter", "unit", "default", "bounds"):
         t.add_column(col, overflow="fold")
     for e in lib:
         for i, p in enumerate(e["params"]):
-            t.add_row(e["name"] if i == 0 else "", e["description"] if i == 0 else "",
+            t.add_row(e["name"] + ("" if e["in_library"] else " (outside)") if i == 0 else "",
+                      e["description"] if i == 0 else "",
                       p["key"], p["unit"], f"{p['default']:g}", p["bounds"],
                       end_section=i == len(e["params"]) - 1)
     con.print(t)

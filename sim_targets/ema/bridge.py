@@ -10,7 +10,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .effect_physics import iron_torque, lock_torque, stribeck_torque
+from .effect_physics import iron_torque, rod_case_torque, stribeck_torque
 from .layout import (
     P_B,
     P_BRK,
@@ -284,8 +284,8 @@ def drag(w, p):
 # and became a call (twice per piece, 24 arguments, a 13-tuple back), which made the
 # nominal switching kernel ~1.6x slower than before the library; inlined, it is ~1.1-1.2x.
 @njit(cache=True, error_model="numpy", inline="always")
-def rhs(w, ia, ib, fa, fb, fc, p, ca, cb, cc, va, vb, vc, da, db, dc, t_ideal, t_lock, eta,
-        eta_b, jtot, djdth, held, t_brake):
+def rhs(w, ia, ib, fa, fb, fc, p, ca, cb, cc, va, vb, vc, da, db, dc, t_ideal, t_lock, t_band,
+        eta, eta_b, jtot, djdth, held, t_brake):
     """Right-hand side on a smooth piece, given the back-EMF shapes ``f*`` at the shaft
     angle.
 
@@ -293,7 +293,8 @@ def rhs(w, ia, ib, fa, fb, fc, p, ca, cb, cc, va, vb, vc, da, db, dc, t_ideal, t
     threshold drop of its device against the current (``U_th sign(i)``, inverter_drop;
     0 otherwise); every conducting device also has ``P_RON`` in series. Shaft:
     ``t_ideal`` the external load's torque k_x F [N m]; ``t_lock`` the latch's torque
-    magnitude k_x F_lock (effect_physics.lock_torque gives its sign); ``eta`` the
+    magnitude k_x F_lock and ``t_band`` the friction band's k_x F_band
+    (effect_physics.rod_case_torque gives their signs); ``eta`` the
     efficiency when the motor drives the load and ``eta_b`` when the load drives the
     motor. ``held``: the brake holds the shaft at rest; ``t_brake`` [N m]: the brake's
     torque while it is engaged and the shaft still turns (0 when released).
@@ -329,11 +330,12 @@ def rhs(w, ia, ib, fa, fb, fc, p, ca, cb, cc, va, vb, vc, da, db, dc, t_ideal, t
     t_m = ke * (fa * ia + fb * ib + fc * ic)
     # Transmission: the load's torque is reduced by eta when it drives the motor and
     # amplified by 1/eta when the motor drives it (seed eq. 15, power-flow direction).
-    # The latch acts on the rod too (between rod and case), so it goes through the screw.
+    # The latch and the friction band act on the rod too (between rod and case), so they
+    # go through the screw.
     tl = 0.0
     t_tot = t_ideal
-    if t_lock != 0.0:
-        tl = lock_torque(t_lock, w, p[P_WS])
+    if t_lock != 0.0 or t_band != 0.0:
+        tl = rod_case_torque(t_lock, t_band, w, p[P_WS])
         t_tot = t_ideal + tl
     p_tot = t_tot * w
     t_load = t_tot * eta_b if p_tot > 0.0 else t_tot / eta

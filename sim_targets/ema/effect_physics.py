@@ -32,6 +32,10 @@ Where each effect acts (signs of seed eq. 13: + extending, a tensile rod force +
   own force balance; the load cell does not see it.
 * ``backlash``: free play between the nut (motor side) and the rod (``P_BL`` = half of
   it); see :mod:`.kernel` for the two-body model and the load-cell dead zone.
+* ``friction_band`` (outside the workflow's library, :data:`.effects.OUTSIDE`): a
+  friction force on the rod over a band of its travel (:func:`band_force`: a dry or
+  damaged stretch of the rod seal or the screw), between rod and case like the latch,
+  against the motion in both directions (:func:`rod_case_torque`).
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .layout import P_LOCK_F, P_LOCK_INV_X, P_STROKE
+from .layout import P_BAND_F, P_BAND_HI, P_BAND_LO, P_LOCK_F, P_LOCK_INV_X, P_STROKE
 
 T_REF_C = 20.0  # reference temperature of the nominal parameters [degC]
 ALPHA_CU = 0.00393  # temperature coefficient of copper resistance [1/K] (seed 001 eq. 11)
@@ -122,6 +126,39 @@ def lock_force(x_rod, p):
     return f * min(a, 1.0)
 
 
+# The friction band's force rises and falls over this much travel at each end [m]: a
+# force with no step in position, which the integrator would otherwise have to land on.
+BAND_EDGE_M = 2e-3
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def band_force(x_rod, p):
+    """Friction force magnitude [N] of the friction band at rod position ``x_rod`` [m]:
+    full between ``P_BAND_LO`` and ``P_BAND_HI``, falling linearly to 0 over
+    :data:`BAND_EDGE_M` outside them."""
+    f = p[P_BAND_F]
+    if f == 0.0:
+        return 0.0
+    if x_rod < p[P_BAND_LO]:
+        a = 1.0 - (p[P_BAND_LO] - x_rod) / BAND_EDGE_M
+    elif x_rod > p[P_BAND_HI]:
+        a = 1.0 - (x_rod - p[P_BAND_HI]) / BAND_EDGE_M
+    else:
+        return f
+    return f * a if a > 0.0 else 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def rod_case_torque(t_lock, t_band, w, ws):
+    """Torque at the motor [N m] of the forces between rod and case, from their
+    magnitudes ``k_x F``: the latch's (:func:`lock_torque`) and the friction band's,
+    against the motion either way (regularised at standstill like the Coulomb term)."""
+    tl = lock_torque(t_lock, w, ws) if t_lock != 0.0 else 0.0
+    if t_band != 0.0:
+        tl -= t_band * regularised_sign(w, ws)
+    return tl
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def lock_torque(t_mag, w, ws):
     """The latch's torque at the motor [N m], + (against a retraction, w < 0), from its
@@ -169,13 +206,14 @@ def load_cell_force(ycy, vcy, pos, vel, klc, clc, bl):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def rod_free_accel(wr, t_ideal, t_lock, j_rod, djdth, ws):
-    """The rod side of an open backlash gap: ``(dw_r/dt, latch torque)`` [rad/s^2, N m]
-    at the motor. It carries the external load and the latch; its inertia (rod, leg) is
-    position dependent, hence the Lagrange term as in :func:`.bridge.rhs`."""
+def rod_free_accel(wr, t_ideal, t_lock, t_band, j_rod, djdth, ws):
+    """The rod side of an open backlash gap: ``(dw_r/dt, rod-case torque)`` [rad/s^2,
+    N m] at the motor. It carries the external load, the latch and the friction band; its
+    inertia (rod, leg) is position dependent, hence the Lagrange term as in
+    :func:`.bridge.rhs`."""
     tl = 0.0
-    if t_lock != 0.0:
-        tl = lock_torque(t_lock, wr, ws)
+    if t_lock != 0.0 or t_band != 0.0:
+        tl = rod_case_torque(t_lock, t_band, wr, ws)
     return (t_ideal + tl - 0.5 * djdth * wr * wr) / j_rod, tl
 
 

@@ -143,6 +143,29 @@ EFFECTS: dict[str, Effect] = {e.name: e for e in (
 )}
 
 
+# Effects the plant renders and the discrepancy workflow's library has no term for: hidden
+# by ``hil synth`` they are the control of its ``unexplained`` verdict (an effect the
+# library lacks must be called unexplained, and located). Never candidates; the shift and
+# signature tables (docs/effects.md) cover the library only.
+OUTSIDE: dict[str, Effect] = {e.name: e for e in (
+    Effect("friction_band", "a friction force on the rod over a band of its travel (a dry or "
+           "damaged stretch of the rod seal or the screw), against the motion both ways", (
+               _p("force_n", "N", 400.0, 0.0, 0.0, 5000.0,
+                  "friction force inside the band, between rod and case (the load cell does "
+                  "not see it); default: +1.1 A DC across the band in a 28 V, Nz 1 retraction "
+                  "(12.8 J of work), ~15x the floor; in an aided extension it brakes what the "
+                  "ACU would have"),
+               _p("from_mm", "mm", 85.0, 85.0, 0.0, 231.0,
+                  "rod position where the band starts (the force rises over 2 mm before it)"),
+               _p("to_mm", "mm", 115.0, 115.0, 0.0, 231.0,
+                  "rod position where the band ends (the force falls over 2 mm after it); "
+                  "must exceed from_mm"),
+           ), "outside the library: a position-dependent friction band, as the issue's "
+              "example of an effect the library lacks"),
+)}
+ALL: dict[str, Effect] = {**EFFECTS, **OUTSIDE}  # what a parameter file and hil synth know
+
+
 class EffectError(ValueError):
     """An effect name, parameter or value that the library does not have."""
 
@@ -154,9 +177,10 @@ def parse_spec(spec: str) -> tuple[str, dict[str, float]]:
 
     name, _, rest = spec.partition("=")
     name = name.strip()
-    if name not in EFFECTS:
-        raise EffectError(f"unknown effect {name!r}; the library has: {', '.join(EFFECTS)}")
-    eff = EFFECTS[name]
+    if name not in ALL:
+        raise EffectError(f"unknown effect {name!r}; the library has: {', '.join(EFFECTS)}; "
+                          f"outside it: {', '.join(OUTSIDE)}")
+    eff = ALL[name]
     out: dict[str, float] = {}
     for item in filter(None, (s.strip() for s in rest.split(","))):
         key, eq, text = item.partition("=")
@@ -182,7 +206,7 @@ def switched_on(name: str, overrides: dict[str, float] | None = None
                 ) -> dict[tuple[str, str], float]:
     """The parameter values of effect ``name`` switched on: its defaults, with
     ``overrides``; as ``{(section, key): value}`` for :meth:`EmaParams.with_values`."""
-    eff = EFFECTS[name]
+    eff = ALL[name]
     vals = {p.key: p.default for p in eff.params}
     vals.update(overrides or {})
     return {(eff.section, k): v for k, v in vals.items()}
@@ -190,7 +214,7 @@ def switched_on(name: str, overrides: dict[str, float] | None = None
 
 def active(values: dict[tuple[str, str], float]) -> list[str]:
     """Names of the effects that are on in a set of parameter values."""
-    return [e.name for e in EFFECTS.values()
+    return [e.name for e in ALL.values()
             if any(values.get((e.section, p.key), p.off) != p.off for p in e.params)]
 
 
@@ -198,7 +222,7 @@ def toml_sections() -> str:
     """The ``[effect_<name>]`` sections of ``params.toml``: every parameter at its off value,
     with its unit and note (tests/test_effects.py checks that the file holds exactly this)."""
     out = []
-    for e in EFFECTS.values():
+    for e in ALL.values():
         out.append(f"[{e.section}]  # {e.description}")
         for p in e.params:
             unit = f' unit = "{p.unit}",' if p.unit != "-" else ""
@@ -210,12 +234,12 @@ def toml_sections() -> str:
 
 def schema() -> dict[tuple[str, str], Range]:
     """Every effect parameter's allowed range, keyed as params.SCHEMA is."""
-    return {(e.section, p.key): p.bounds for e in EFFECTS.values() for p in e.params}
+    return {(e.section, p.key): p.bounds for e in ALL.values() for p in e.params}
 
 
 def off_values() -> dict[tuple[str, str], float]:
     """Every effect parameter at its off value: the nominal model."""
-    return {(e.section, p.key): p.off for e in EFFECTS.values() for p in e.params}
+    return {(e.section, p.key): p.off for e in ALL.values() for p in e.params}
 
 
 # --- a case's ambient temperature --------------------------------------------------------

@@ -62,7 +62,14 @@ from .bridge import (
     shapes,
     time_to_boundary,
 )
-from .effect_physics import gap_impact, gap_opens, load_cell_force, lock_force, rod_free_accel
+from .effect_physics import (
+    band_force,
+    gap_impact,
+    gap_opens,
+    load_cell_force,
+    lock_force,
+    rod_free_accel,
+)
 from .firmware import acu_sample, move_direction
 from .hall import hall_edge, hall_init, hall_sector, wrap12
 from .record import close_interval, write_row
@@ -145,6 +152,8 @@ def advance(x, p, tab, u_ticks, n_steps, rec, rec_every, rec_row, averaged):
         eta_b = eta * bd
         lock_on = p[L.P_LOCK_F] != 0.0
         t_lock = 0.0
+        band_on = p[L.P_BAND_F] != 0.0  # friction_band (outside the workflow's library)
+        t_band = 0.0
         uth = p[L.P_UTH]
         drop = uth != 0.0  # devices with a threshold: legs block at zero current
         esw = p[L.P_ESW] * p[L.P_FPWM]  # switching loss per (V A) [W/(V A)]
@@ -239,6 +248,8 @@ def advance(x, p, tab, u_ticks, n_steps, rec, rec_every, rec_row, averaged):
                 j_rod = jtot - jms  # rod side of the backlash: the leg, or the rod alone
             if lock_on:
                 t_lock = kx * lock_force(pos_r, p)
+            if band_on:
+                t_band = kx * band_force(pos_r, p)
             # Backlash outside the bench servo (where it is the load cell's dead zone): the
             # rod side is a body of its own while the gap is open (side 0).
             if bl > 0.0 and not servo:
@@ -253,7 +264,7 @@ def advance(x, p, tab, u_ticks, n_steps, rec, rec_every, rec_row, averaged):
                         t_br0 = t_brake if w > 0.0 else -t_brake
                         a_m = (ke * (fa0 * ia + fb0 * ib - fc0 * (ia + ib)) - t_fr0 - t_ir0
                                - t_br0) / jms
-                    a_r, _ = rod_free_accel(w, t_ideal, t_lock, j_rod, djdth, ws)
+                    a_r, _ = rod_free_accel(w, t_ideal, t_lock, t_band, j_rod, djdth, ws)
                     if gap_opens(side, a_m, a_r):
                         side = 0.0
                         wr = w
@@ -261,6 +272,7 @@ def advance(x, p, tab, u_ticks, n_steps, rec, rec_every, rec_row, averaged):
             j_c = jms if free else jtot
             dj_c = 0.0 if free else djdth
             t_lk = 0.0 if free else t_lock
+            t_bd = 0.0 if free else t_band
 
             # PWM of the low-side switch: on for the first duty*T of each carrier period.
             on_left = 0.0
@@ -341,14 +353,15 @@ def advance(x, p, tab, u_ticks, n_steps, rec, rec_every, rec_row, averaged):
                     t_ideal = kx * f1
                     h1 = servo_rhs(xv, vv, p1, p2, ycy, vcy, f1, u_valve, c_ab, p)
                 k1 = rhs(w, ia, ib, sa, sb, sc, p, ca, cb, cc, va, vb, vc, da, db, dc,
-                         0.0 if free else t_ideal, t_lk, eta, eta_b, j_c, dj_c, held, t_brake)
+                         0.0 if free else t_ideal, t_lk, t_bd, eta, eta_b, j_c, dj_c, held,
+                         t_brake)
                 if sup and rs == 0.0:
                     ib1 = k1[4] * inv_vdc
                     if chopping:
                         ib1 += p_sw * inv_vdc
                     s1 = supply_rhs(vbus, sup_i, ib1, vset, iset, sup_on, p)
                 if free:
-                    ar1, _ = rod_free_accel(wr, t_ideal, t_lock, j_rod, djdth, ws)
+                    ar1, _ = rod_free_accel(wr, t_ideal, t_lock, t_band, j_rod, djdth, ws)
                 for attempt in range(2):
                     hh = 0.5 * dt
                     ma, mb, mc = shapes(elec_angle(th + hh * k1[3], nd))
@@ -361,7 +374,7 @@ def advance(x, p, tab, u_ticks, n_steps, rec, rec_every, rec_row, averaged):
                         t_ideal = kx * f2
                     k2 = rhs(w + hh * k1[2], ia + hh * k1[0], ib + hh * k1[1], ma, mb, mc, p,
                              ca, cb, cc, va, vb, vc, da, db, dc, 0.0 if free else t_ideal, t_lk,
-                             eta, eta_b, j_c, dj_c, held, t_brake)
+                             t_bd, eta, eta_b, j_c, dj_c, held, t_brake)
                     ia_n = ia + dt * k2[0]
                     ib_n = ib + dt * k2[1]
                     # A diode leg cannot reverse: shorten the piece (once) to its first zero
@@ -420,7 +433,7 @@ def advance(x, p, tab, u_ticks, n_steps, rec, rec_every, rec_row, averaged):
                     reg = s2[3]
                 if free:  # the rod side across the open gap (midpoint, as the motor side)
                     wr_m = wr + hh * ar1
-                    ar2, tl_r = rod_free_accel(wr_m, t_ideal, t_lock, j_rod, djdth, ws)
+                    ar2, tl_r = rod_free_accel(wr_m, t_ideal, t_lock, t_band, j_rod, djdth, ws)
                     bl_d += dt * kx * (w + hh * k1[2] - wr_m)
                     wr += dt * ar2
                     x[L.S_EROD] += dt * t_ideal * wr_m

@@ -85,7 +85,7 @@ HALL_RING = 7  # seven edge times span six edges: one electrical revolution
 S_EBRK = S_HT0 + HALL_RING  # energy dissipated by the brake [J] (stopping the shaft)
 # effect library (effect_physics.py): energy accounts [J] of the losses effects add
 S_EIRON = S_EBRK + 1  # iron loss (iron_loss)
-S_ELOCK = S_EBRK + 2  # work done against the latch (lock)
+S_ELOCK = S_EBRK + 2  # work done against the latch (lock) and the friction band
 S_ECOND = S_EBRK + 3  # inverter conduction loss, U_th |i| + R_on i^2 per device
 S_ESW = S_EBRK + 4  # inverter switching loss, drawn from the bus
 S_ERS = S_EBRK + 5  # loss in the source resistance between supply and ACU
@@ -225,7 +225,12 @@ P_RS = 69  # source_resistance: supply terminals to ACU [ohm]
 P_CLINK = 70  # source_resistance: ACU DC-link capacitance behind it [F]
 P_BL = 71  # backlash: half the free play at the rod [m]
 P_JMS = 72  # backlash: inertia on the motor side of the gap (motor, gearbox, screw)
-N_PARAM = 73
+# outside the workflow's library (effects.OUTSIDE: the plant renders it, hil discrepancy
+# has no term for it; the control of its 'unexplained' verdict). Zero = off.
+P_BAND_F = 73  # friction_band: friction force on the rod inside the band [N]
+P_BAND_LO = 74  # friction_band: rod position where the band starts [m]
+P_BAND_HI = 75  # friction_band: ... and where it ends [m]
+N_PARAM = 76
 
 # --- kinematics table `tab` (uniform in rod position, row i at x = i / P_TAB_INV_DX) ----
 T_F1G = 0  # rod force at Nz = 1 [N], + tensile

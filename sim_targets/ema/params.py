@@ -131,7 +131,8 @@ class EmaParams:
 
     @property
     def effects(self) -> list[str]:
-        """The effects of the library that are on (``sim_targets.ema.effects``)."""
+        """The effects that are on (``sim_targets.ema.effects``: the library's, then any
+        outside it)."""
         return effects.active(self.values)
 
     @property
@@ -172,6 +173,9 @@ def validate(values: dict[tuple[str, str], float], source: str) -> EmaParams:
     if values["acu", "stall_zone"] < values["acu", "end_tolerance"]:
         raise ParameterError(f"{source}: [acu].stall_zone must not be smaller than "
                              "[acu].end_tolerance")
+    if values["effect_friction_band", "to_mm"] <= values["effect_friction_band", "from_mm"]:
+        raise ParameterError(f"{source}: [effect_friction_band].to_mm must exceed from_mm "
+                             "(the band runs from from_mm to to_mm of rod travel)")
     return EmaParams(values=dict(values), source=source)
 
 
@@ -357,6 +361,9 @@ def _pack_effects(v: dict[tuple[str, str], float], p: np.ndarray, kx: float,
     rs = v["effect_source_resistance", "r_source_ohm"]
     p[L.P_RS] = rs
     p[L.P_CLINK] = fx.DC_LINK_SHARE * v["supply", "bus_capacitance"] if rs > 0.0 else 0.0
+    p[L.P_BAND_F] = v["effect_friction_band", "force_n"]
+    p[L.P_BAND_LO] = 1e-3 * v["effect_friction_band", "from_mm"]
+    p[L.P_BAND_HI] = 1e-3 * v["effect_friction_band", "to_mm"]
     p[L.P_BL] = 0.5e-3 * v["effect_backlash", "backlash_mm"]
     p[L.P_JMS] = (v["motor", "rotor_inertia"] + v["transmission", "gearbox_inertia"]
                   + v["transmission", "screw_inertia"] / tau_g**2)

@@ -109,7 +109,7 @@ def physical(fit) -> tuple[dict[str, float], dict[str, float]]:
     (propagated through the candidate's mapping, which is affine per coefficient)."""
     cand = CANDIDATES[fit.candidate]
     coef = fit.effect_coefficients()
-    values = cand.to_params(coef, fit.grid)
+    values = on_bounds(fit.candidate, cand.to_params(coef, fit.grid))
     std = {}
     for term, sd in fit.std.items():
         if term not in cand.terms or not math.isfinite(sd):
@@ -119,6 +119,26 @@ def physical(fit) -> tuple[dict[str, float], dict[str, float]]:
             if v != values[k]:
                 std[k] = abs(v - values[k])
     return values, std
+
+
+def on_bounds(effect: str, values: dict[str, float]) -> dict[str, float]:
+    """``values`` of ``effect``'s parameters, any that lies outside its range by no more
+    than rounding put on the bound: a coefficient fitted onto its bound maps, through the
+    candidate's affine ``to_params`` in floating point, to e.g. ``eddy_w = -2.2e-16``,
+    which the parameter file's range check would refuse. A value further out is left as
+    it is (and refused there)."""
+    from sim_targets.ema.effects import EFFECTS
+
+    out = {}
+    for key, x in values.items():
+        b = EFFECTS[effect].param(key).bounds
+        tol = 1e-9 * max(1.0, abs(b.lo), abs(b.hi))
+        if b.lo_incl and b.lo - tol <= x < b.lo:
+            x = b.lo
+        elif b.hi_incl and b.hi < x <= b.hi + tol:
+            x = b.hi
+        out[key] = x
+    return out
 
 
 def with_fit(prm, fit):
