@@ -192,8 +192,7 @@ def synthesize(plan, cfg: BenchConfig, *, log_path: str | Path,
 
 def _truth_doc(plan, cfg: BenchConfig, log_path: Path, nominal, effects, errors, capped,
                pct: float, sensors) -> dict[str, Any]:
-    from sim_targets.ema.effects import ALL as EFFECTS  # the library's and any outside it
-    from sim_targets.ema.effects import OUTSIDE
+    from sim_targets.ema.effects import ALL, OUTSIDE  # the library's, and any outside it
 
     units = _units(nominal.source)
     return {
@@ -203,12 +202,12 @@ def _truth_doc(plan, cfg: BenchConfig, log_path: Path, nominal, effects, errors,
                  "sha256": _sha256(plan.text.encode())},
         "seed": sensors.seed, "fidelity": cfg.simulation.fidelity,
         "nominal_params": nominal.source,
-        "effects": [{"name": name, "section": EFFECTS[name].section,
+        "effects": [{"name": name, "section": ALL[name].section,
                      "in_library": name not in OUTSIDE,
-                     "description": EFFECTS[name].description,
-                     "params": {k: {"value": v, "unit": EFFECTS[name].param(k).unit,
-                                    "default": EFFECTS[name].param(k).default,
-                                    "off": EFFECTS[name].param(k).off}
+                     "description": ALL[name].description,
+                     "params": {k: {"value": v, "unit": ALL[name].param(k).unit,
+                                    "default": ALL[name].param(k).default,
+                                    "off": ALL[name].param(k).off}
                                 for k, v in values.items()}}
                     for name, values in effects.items()],
         "perturbation": {
@@ -224,7 +223,7 @@ def _truth_doc(plan, cfg: BenchConfig, log_path: Path, nominal, effects, errors,
         # Everything that differs from the nominal file, as EmaParams.with_values takes it
         # (read_truth_model rebuilds the plant from this).
         "truth_values": {**{f"{s}.{k}": v for (s, k), v in errors.items()},
-                         **{f"{EFFECTS[n].section}.{k}": v
+                         **{f"{ALL[n].section}.{k}": v
                             for n, vals in effects.items() for k, v in vals.items()}},
     }
 
