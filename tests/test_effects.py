@@ -248,7 +248,13 @@ def test_backlash_offset_flips_with_the_transmitted_force(fidelity):
     push = moving & (tr["rod_force_n"] < -20.0)
     assert pull.sum() > 1000 and push.sum() > 50
     assert np.median(gap[pull]) == pytest.approx(b / 2, abs=1e-6)
-    assert np.median(gap[push]) == pytest.approx(-b / 2, abs=1e-6)
+    # Pushing, the nut ends on the far side. The crossing, under the few tens of N left
+    # where the leg's moment reverses, is slow: in the switching kernel it takes about
+    # half of the push phase (median -0.0725 mm of -0.075 measured; the averaged kernel
+    # is at -b/2 by then), so the median is only asked to be on the far half of the gap.
+    last = gap[push][-len(gap[push]) // 4:]
+    assert np.all(np.abs(last + b / 2) < 1e-6)
+    assert np.median(gap[push]) < -b / 4
     assert full.energy["balance_error"] < 0.01
     ret, e = run("backlash", fidelity, "retract", 1.0, 28.0, 0.4)
     base, _ = run(None, fidelity, "retract", 1.0, 28.0, 0.4)
@@ -298,7 +304,8 @@ def test_friction_band_works_against_the_motion_inside_its_band_only(fidelity, d
             return float(r.trace["dc_current_a"][(x > lo) & (x < hi)].mean())
 
         assert 0.8 < idc(b, 90, 110) - idc(a, 90, 110) < 1.4  # ~ F v / (V eta)
-        assert abs(idc(b, 130, 200) - idc(a, 130, 200)) < 0.05
+        for lo, hi in ((20, 70), (130, 200)):  # either side of the band and its edges
+            assert abs(idc(b, lo, hi) - idc(a, lo, hi)) < 0.05, (lo, hi)
 
 
 def test_a_friction_band_that_ends_before_it_starts_is_refused():
@@ -325,14 +332,15 @@ def test_energy_balance_closes_with_every_effect_on(fidelity, direction):
     e = r.energy
     assert e["balance_error"] < 0.01, e
     for k in ("iron_loss_j", "lock_work_j", "inverter_conduction_j", "inverter_switching_j"):
-        if not (k == "lock_work_j" and direction == "extend"):
-            assert e[k] > 0.0, k
+        assert e[k] > 0.0, k  # lock_work_j while extending: the friction band's
 
 
 def test_switching_energy_balance_closes_with_every_effect_on_through_the_start():
-    """The switching kernel with all ten on, the default run's share of the whole stroke
-    above: the first 1.5 s of a retraction from the latch (lock, breakaway, backlash
-    impact, the ramp to the plateau), every added loss account filled."""
+    """The switching kernel with every effect on (the library's ten and the friction
+    band), the default run's share of the whole stroke above: the first 1.5 s of a
+    retraction from the latch (lock, breakaway, backlash impact, the ramp to the
+    plateau), every added loss account filled. The band (85-115 mm) is not reached in
+    1.5 s from the extended end: the latch's work is all there is in lock_work_j."""
     plant = Plant(load().with_values(ALL_ON), "switching", start="extended")
     plant.set_inputs(vdc=22.0, nz=1.5, cmd=L.CMD_UP)
     plant.advance(1.5)

@@ -29,7 +29,7 @@ from hil.bench.synth import PERTURBED, parse_effects, read_truth_model, synthesi
 from hil.cli import main
 from hil.plans.plan_file import load_plan
 from sim_targets.ema import load
-from sim_targets.ema.effects import EFFECTS
+from sim_targets.ema.effects import ALL
 from sim_targets.ema.params import DEFAULT_PATH
 from sim_targets.sensors import PRESETS
 
@@ -137,8 +137,8 @@ def test_no_leak_metadata_attachments_and_bytes_hold_no_truth(synth):
     allowed = files["params.toml"] + meta["parameters"]["values"].encode()
     elsewhere_meta = json.dumps({k: v for k, v in meta.items() if k != "parameters"}).encode()
     text_msgs = b"\n".join(d for _, _, _, d in msgs)
-    for name in EFFECTS:
-        for pat in (word(name), word(EFFECTS[name].section)):
+    for name in ALL:  # the library and the effect outside it
+        for pat in (word(name), word(ALL[name].section)):
             assert not pat.search(elsewhere_meta), name
             assert not pat.search(files["short.toml"]), name
             assert not pat.search(text_msgs), name

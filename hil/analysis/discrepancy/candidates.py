@@ -114,7 +114,8 @@ def physical(fit) -> tuple[dict[str, float], dict[str, float]]:
     for term, sd in fit.std.items():
         if term not in cand.terms or not math.isfinite(sd):
             continue
-        up = cand.to_params({**coef, term: coef.get(term, 0.0) + sd}, fit.grid)
+        up = on_bounds(fit.candidate,
+                       cand.to_params({**coef, term: coef.get(term, 0.0) + sd}, fit.grid))
         for k, v in up.items():
             if v != values[k]:
                 std[k] = abs(v - values[k])
@@ -123,10 +124,10 @@ def physical(fit) -> tuple[dict[str, float], dict[str, float]]:
 
 def on_bounds(effect: str, values: dict[str, float]) -> dict[str, float]:
     """``values`` of ``effect``'s parameters, any that lies outside its range by no more
-    than rounding put on the bound: a coefficient fitted onto its bound maps, through the
-    candidate's affine ``to_params`` in floating point, to e.g. ``eddy_w = -2.2e-16``,
-    which the parameter file's range check would refuse. A value further out is left as
-    it is (and refused there)."""
+    than rounding put on the bound: a coefficient fitted (or stepped) onto its bound can
+    land a rounding step beyond it, e.g. ``eddy_w = -2.2e-16`` (CI's iron-loss run), which
+    the parameter file's range check would refuse. A value further out, or beyond an open
+    bound, is left as it is (and refused there)."""
     from sim_targets.ema.effects import EFFECTS
 
     out = {}
