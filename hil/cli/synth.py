@@ -63,9 +63,11 @@ def register(sub) -> None:
     sy.add_argument("plan", metavar="PLAN", nargs="?",
                     help="plan file (.toml or .py), run as hil run would")
     sy.add_argument("--effect", action="append", default=[], metavar="NAME[=k=v,...]",
-                    help="switch an effect of the library on in the truth, at its default "
-                         "magnitude or with the given parameters (units as --list-effects "
-                         "shows); repeat for several; none: the truth has no effect")
+                    help="switch an effect of the library (or friction_band, outside it: "
+                         "the control of hil discrepancy's 'unexplained') on in the truth, "
+                         "at its default magnitude or with the given parameters (units as "
+                         "--list-effects shows); repeat for several; none: the truth has "
+                         "no effect")
     sy.add_argument("--noise", default="default", metavar="PRESET",
                     help="sensor noise preset: none, default or high (default: default)")
     sy.add_argument("--perturb", default="3", metavar="PCT",
