@@ -60,7 +60,7 @@ def test_a_hidden_effect_is_recovered(out, effect):
 
 # One seed of every other effect of the library, each one the sweep recovers (the table of
 # docs/discrepancy.md; the sweep itself holds the counts): CI runs them after the default
-# suite (.ci/run: ``-m ci_recovery``, ~10 min on 2 cores), so that CI runs one seed per
+# suite (.ci/run: ``-m ci_recovery``, 5-6.5 min on 2 cores), so that CI runs one seed per
 # effect. Friction and the iron loss go through their separating (soaked) plan.
 CI_SEEDS = {"source_resistance": 1, "inverter_drop": 1, "lock": 1, "backdrive_efficiency": 1,
             "backlash": 3, "friction": 0, "iron_loss": 0, "magnet_temperature": 0}
@@ -92,9 +92,8 @@ def test_a_friction_band_the_library_lacks_is_unexplained_and_located_on_the_rod
     """The issue's outside-the-library control, in the plant itself: a friction band on
     the rod (``effects.OUTSIDE``, 400 N over 85-115 mm of travel, both directions) that
     no candidate of the library has a term for. The full library is tried; the verdict
-    is ``unexplained`` and the first region it gives is the band's 40 mm bin."""
-    import re
-
+    is ``unexplained`` and the first region it gives is the band's 40 mm bin
+    (:func:`recovery.located`, the sweep's rule), where the bridge takes more power."""
     from hil.analysis.discrepancy.workflow import identify
     from hil.analysis.records import recorded_strokes
     from hil.bench.synth import read_truth, truth_path
@@ -102,16 +101,10 @@ def test_a_friction_band_the_library_lacks_is_unexplained_and_located_on_the_rod
 
     log = recovery.synth_log("friction_band", 0, PLAN, Path(out) / "friction_band-0")
     truth = read_truth(truth_path(log))
-    band = truth["effects"][0]
-    assert band["name"] == "friction_band" and not band["in_library"]
-    lo, hi = band["params"]["from_mm"]["value"], band["params"]["to_mm"]["value"]
+    assert [(e["name"], e["in_library"]) for e in truth["effects"]] == [("friction_band", False)]
     v = identify(recorded_strokes(log)[0], load()).verdict
     assert v.verdict == "unexplained", v.reason
-    assert recovery.located("friction_band", truth, v)  # the sweep's rule, the same
-    first = v.remaining[0].name
-    m = re.search(r"rod at (\d+)-(\d+) mm", first)
-    assert m, [r.name for r in v.remaining[:3]]
-    assert float(m[1]) <= lo and hi <= float(m[2]), (first, lo, hi)  # the band's own bin
+    assert recovery.located("friction_band", truth, v), [r.name for r in v.remaining[:3]]
     assert v.remaining[0].mean > 0  # more power into the bridge there than the model's
 
 

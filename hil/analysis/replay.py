@@ -44,6 +44,7 @@ from hil.analysis.records import RecordedStroke, RecordError, intact_log, record
 from hil.logs.reader import iter_messages, iter_raw
 from hil.logs.schemas import REPLAY_TOPICS
 from hil.logs.writer import RunLog, encode_message, finite
+from sim_targets.ema.effects import AMBIENT_C
 
 SIGNALS = {  # compared signal -> (recorded field, unit)
     "position_mm": ("position_mm", "mm"),
@@ -97,7 +98,6 @@ def replay_stroke(prm, fidelity: str, s: RecordedStroke, tick: float = 1e-3
     recorded tick."""
     from sim_targets.ema import Plant
     from sim_targets.ema import layout as L
-    from sim_targets.ema.effects import AMBIENT_C
 
     ext = s.direction == "extend"
     # The recorded bus voltage is the ACU's own, behind any harness resistance: it drives
@@ -368,7 +368,7 @@ def replay_commanded(log_path: str | Path) -> dict:
     tick_ns = round(world.tick_s * 1e9)
     # What happens between the ticks: k -> actions applied before integrating tick k+1.
     before: dict[int, list] = {}
-    ambient = 20.0
+    ambient = AMBIENT_C
     for topic, t_ns, m in iter_messages(path, ("/supply/program", "/case", "/load/force"),
                                         ordered=False):
         k = round((t_ns - start) / tick_ns)

@@ -38,6 +38,7 @@ from hil.bench.stroke_trace import ACU_MOVING, StrokeTrace, stroke_measurements
 from hil.plans.criteria import TIMING, Limit, judge_all, verdict
 from hil.plans.plan_file import check_range
 from hil.plans.safety import OVERRUN_INTERLOCK
+from sim_targets.ema.effects import AMBIENT_C
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 ARM_S = 0.3  # force ramp-in with the EMA braked [s]
@@ -513,8 +514,8 @@ def run_plan(session: BenchSession, plan) -> None:
     """A TOML plan as bench API calls: per case, supply then its strokes."""
     for case in plan.cases:
         try:
-            amb = 20.0 if case.ambient_c is None else case.ambient_c
-            if amb != (20.0 if session.ambient_c is None else session.ambient_c):
+            amb = AMBIENT_C if case.ambient_c is None else case.ambient_c
+            if amb != (AMBIENT_C if session.ambient_c is None else session.ambient_c):
                 session.ambient(amb)
             session.supply(case.vdc, case.current_limit_a, settle_s=plan.settle_s)
             for st in case.strokes:
