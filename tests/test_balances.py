@@ -80,3 +80,48 @@ def test_the_gap_judges_the_extension_and_the_retraction_start_where_they_are(
         # the error it was given (the replay meets the record to CAN resolution but for
         # the extension, whose pulsing drifts in phase, and at the end stop)
         assert np.median(err["position_mm"]) == pytest.approx(1.0, abs=0.05)
+
+
+def test_the_gap_by_travel_compares_where_the_rod_is_not_when(nominal_log, prm):
+    """gap.TRAVEL_SIGNALS: a model whose stroke lags the record by 0.4 s, with a current
+    1 A high, errs by seconds of a moving record against a model at rest when compared by
+    time, and by the 1 A alone when compared by travel (its bins of 10 mm of rod travel,
+    each trajectory on its own position)."""
+    from hil.analysis.discrepancy.gap import stroke_errors
+    from hil.analysis.discrepancy.run import EFFECT_SIGNAL
+    from hil.analysis.replay import replay_stroke
+
+    lag = 400  # ticks of 1 ms
+    compared = set()
+    for s in recorded_strokes(nominal_log)[0]:
+        model = replay_stroke(prm, "averaged", s)
+        late = {k: (np.concatenate([np.repeat(v[:1], lag, axis=0), v[:-lag]])
+                    if isinstance(v, np.ndarray) and v.dtype != object else v)
+                for k, v in model.items()}
+        late["phase_current_arms"] = late["phase_current_arms"] + 1.0
+        err = stroke_errors(s, late, 0.0)
+        by_travel = err["phase_current_arms, by travel"]
+        assert by_travel.size > 15  # 10 mm bins over ~230 mm of travel
+        assert np.median(by_travel) == pytest.approx(1.0, abs=0.1)
+        assert np.sqrt(np.mean(err["speed_rpm, by travel"] ** 2)) < 100.0  # [rpm]
+        assert np.sqrt(np.mean(err["speed_rpm"] ** 2)) > 500.0  # by time: the lag's
+        compared |= set(err)
+    assert set(EFFECT_SIGNAL.values()) <= compared  # every effect's judged signal is one
+
+
+def test_the_rod_balance_leaves_out_blocks_where_the_load_cell_feels_nothing(
+        nominal_log, prm):
+    """terms.FORCE_OPEN_N: where the load cell reads ~0 N (a backlash's gap open, the
+    servo pushing through its dead zone) the rod's place in the play is not a function of
+    the force, so those blocks are not rod rows; every other block of the stroke is."""
+    from hil.analysis.discrepancy.blocks import stroke_blocks
+    from hil.analysis.discrepancy.terms import FORCE_OPEN_N, Model, rod_rows
+
+    m = Model.from_params(prm)
+    for s in recorded_strokes(nominal_log)[0]:
+        b = stroke_blocks(s, m.rms_window_s)
+        b.force[5:12] = 0.3  # [N]: seven blocks of an open gap
+        rows = rod_rows(m, [b])
+        kept = np.isfinite(b.rod_minus_acu) & (b.phase != "end")
+        assert rows.n == int((kept & (np.abs(b.force) >= FORCE_OPEN_N)).sum())
+        assert rows.n >= int(kept.sum()) - 7 - 5  # the seven, and the few the force crosses 0

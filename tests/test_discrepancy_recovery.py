@@ -62,8 +62,11 @@ def test_a_hidden_effect_is_recovered(out, effect):
 # docs/discrepancy.md; the sweep itself holds the counts): CI runs them after the default
 # suite (.ci/run: ``-m ci_recovery``, 5-6.5 min on 2 cores), so that CI runs one seed per
 # effect. Friction and the iron loss go through their separating (soaked) plan.
+# Where a seed failed before a change of stop 24 and is recovered since, that seed: the
+# backlash's 0 (the rod balance's open-gap blocks), the magnets' 4 (the gap by travel),
+# friction's 3 (a look-alike at one ambient is ambiguous: it was `effect iron_loss`).
 CI_SEEDS = {"source_resistance": 1, "inverter_drop": 1, "lock": 1, "backdrive_efficiency": 1,
-            "backlash": 3, "friction": 0, "iron_loss": 0, "magnet_temperature": 0}
+            "backlash": 0, "friction": 3, "iron_loss": 1, "magnet_temperature": 4}
 IN_DEFAULT_SUITE = {"winding_temperature": 0, "hall_offset": 0}  # above
 
 

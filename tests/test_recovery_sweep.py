@@ -31,14 +31,15 @@ SEEDS = range(5)
 # Seeds of 5 recovered, per effect, on the sweep in docs/discrepancy.md, less one where
 # any was (the floor this test holds: a borderline case, the source resistance's seed 4
 # at a shrink of 50 % or the lock's seed 3 at +21 %, may flip on another numba/LLVM/libm;
-# the figure is 5 of 5, or at least 90 %). Measured (stop 22): none, winding
-# temperature, source resistance, backdrive efficiency, Hall offset 5; friction, lock 4;
-# iron loss, inverter drop, magnet temperature 3; backlash 2 (friction and an iron loss
-# through their soaked separating plan).
+# the figure is 5 of 5, or at least 90 %). Measured (stop 24): none, winding and
+# magnet temperature, friction, backdrive efficiency, source resistance, backlash, Hall
+# offset 5; lock 4; inverter drop 3; iron loss 1 (friction and the iron loss through
+# their soaked separating plan). The iron loss's floor is its count, not one less: a
+# floor of 0 could not fail.
 RECOVERED_AT_LEAST = {
     "none": 4, "winding_temperature": 4, "source_resistance": 4,
     "backdrive_efficiency": 4, "hall_offset": 4, "lock": 3, "inverter_drop": 2,
-    "magnet_temperature": 2, "backlash": 1, "iron_loss": 2, "friction": 3,
+    "magnet_temperature": 4, "backlash": 4, "iron_loss": 1, "friction": 4,
 }
 
 

@@ -165,19 +165,25 @@ def test_a_strong_signal_level_finding_rules_out_none():
 
 
 def test_a_look_alike_pair_is_ambiguous_within_the_rival_share():
-    """Friction and an iron loss are one torque form at the shaft: a 5 % lead (a hidden
-    friction scored as an iron loss by that much, six-case seed 2) names neither; two
-    effects of different forms 5 % apart are told apart."""
+    """Friction and an iron loss are one torque form at the shaft: on a record at two
+    ambients a 5 % lead (a hidden friction scored as an iron loss by that much, six-case
+    seed 2) names neither, a 12 % one names the leader; at one ambient no lead does
+    (verdict.judge's ``one_ambient``). Two effects of different forms 5 % apart are told
+    apart."""
     clean = {"none": LEFT, "friction": [], "iron_loss": [], "winding_temperature": []}
     fits = {"none": _fit("none", 0.0), "iron_loss": _fit("iron_loss", -2043.0),
             "friction": _fit("friction", -1935.0)}
-    v = judge(fits, clean)
+    v = judge(fits, clean, one_ambient=False)
     assert v.verdict == "ambiguous" and set(v.rivals) == {"friction", "iron_loss"}, v.reason
-    fits["friction"] = _fit("friction", -1800.0)  # 12 % behind: the iron loss is named
-    assert judge(fits, clean).effect == "iron_loss"
+    fits["friction"] = _fit("friction", -1800.0)  # 12 % behind: the iron loss is named...
+    assert judge(fits, clean, one_ambient=False).effect == "iron_loss"
+    # ...on a record at two ambients; at one, the pair is one form at any lead
+    v = judge(fits, clean, one_ambient=True)
+    assert v.verdict == "ambiguous" and set(v.rivals) == {"friction", "iron_loss"}, v.reason
+    assert "one ambient temperature in the record" in v.reason
     fits = {"none": _fit("none", 0.0), "iron_loss": _fit("iron_loss", -2043.0),
             "winding_temperature": _fit("winding_temperature", -1935.0)}
-    assert judge(fits, clean).effect == "iron_loss"
+    assert judge(fits, clean, one_ambient=True).effect == "iron_loss"
 
 
 def test_an_effect_is_named_on_a_fifth_of_the_disagreement_not_on_a_nibble():

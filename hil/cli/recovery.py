@@ -21,7 +21,8 @@ nominal model, then three figures:
   Coulomb, viscous and breakaway torques) can trade them against each other on a plan and
   still be right about what the plan sees.
 * ``shrink``: the held-out RMSE of the signal the effect moves
-  (:data:`~hil.analysis.discrepancy.run.EFFECT_SIGNAL`) removed by the new model.
+  (:data:`~hil.analysis.discrepancy.run.EFFECT_SIGNAL`) removed by the new model; where
+  that is a current or a speed by travel, the same signal by time is shown beside it.
 """
 
 from __future__ import annotations
@@ -73,6 +74,9 @@ class Outcome:
     # ambiguous: the separating run's verdict and named effect (None when not run)
     resolved: str | None = None
     resolved_named: str | None = None
+    # the same signal compared by time, where the effect's is by travel (nan otherwise):
+    # shown beside it, not judged (hil.analysis.discrepancy.run.EFFECT_SIGNAL says why)
+    shrink_by_time: float = math.nan
 
     def row(self) -> str:
         got = self.named or (" / ".join(self.rivals) if self.rivals else "-")
@@ -80,6 +84,8 @@ class Outcome:
             got += f"; separating plan: {self.resolved} {self.resolved_named or ''}".rstrip()
         pe = "-" if math.isnan(self.param_error) else f"{100 * self.param_error:+.0f} %"
         sh = "-" if math.isnan(self.shrink) else f"{100 * self.shrink:.0f} %"
+        if not math.isnan(self.shrink_by_time):
+            sh += f" (by time {100 * self.shrink_by_time:.0f} %)"
         return (f"| {self.effect} | {self.seed} | {self.verdict} | {got} | {pe} | {sh} | "
                 f"{'yes' if self.recovered else 'NO'} |")
 
@@ -159,15 +165,18 @@ def one(effect: str, seed: int, plan: str, out: str) -> Outcome:
             if resolved == "effect":
                 res = again  # the figures are the separating run's
     right = res.ident.verdict.verdict == "effect" and res.ident.verdict.effect == effect
-    pe = sh = math.nan
+    pe = sh = sh_t = math.nan
     if right:
         (hidden,) = [e for e in truth["effects"] if e["name"] == effect]
         m_true = magnitude(effect, {k: float(x["value"]) for k, x in hidden["params"].items()})
         pe = magnitude(effect, res.params) / m_true - 1.0 if m_true else math.nan
         sh = res.gap.shrink(EFFECT_SIGNAL[effect]) if res.gap else math.nan
+        by_time = EFFECT_SIGNAL[effect].removesuffix(", by travel")
+        if res.gap and by_time != EFFECT_SIGNAL[effect]:
+            sh_t = res.gap.shrink(by_time)
     ok = right and abs(pe) <= PARAM_TOLERANCE and sh >= SHRINK_MIN
     return Outcome(effect, seed, v.verdict, v.effect, v.rivals, right, pe, sh, ok,
-                   time.perf_counter() - t0, resolved, resolved_named)
+                   time.perf_counter() - t0, resolved, resolved_named, sh_t)
 
 
 def main(argv: list[str] | None = None) -> int:

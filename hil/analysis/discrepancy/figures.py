@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from hil.analysis.discrepancy.gap import BLOCK_TICKS, SIGNALS, block_means, unit_of
+from hil.analysis.discrepancy.gap import BLOCK_TICKS, SIGNALS, TRAVEL_BIN_MM, block_means, unit_of
 from hil.analysis.replay import held, power_frame_ticks
 
 PLOTTED = ("position_mm", "speed_rpm", "phase_current_arms", "idc_a")
@@ -71,7 +71,8 @@ def write_figures(res, out_dir: Path) -> Path:
     lines += ["", "## Where the nominal model disagrees", ""]
     lines += [f"- {g.text()}" for g in res.ident.regions[:10]] or ["- nowhere above noise"]
     if res.gap is not None:
-        lines += ["", "## The gap, held-out strokes (RMSE of 50 ms means)", "",
+        lines += ["", "## The gap, held-out strokes (RMSE of 50 ms means; \"by travel\": "
+                  f"of {TRAVEL_BIN_MM:g} mm bins of the rod's travel)", "",
                   "| signal | before | after | shrink |", "|---|---|---|---|"]
         for name in res.gap.before:
             unit = unit_of(name)

@@ -45,6 +45,22 @@ SIGNALS = {  # signal -> unit
     "rod_gap_mm": "mm",  # the LVDT over the ACU's position (the load cell's give, backlash)
 }
 BLOCK_SIGNALS = ("position_mm", "speed_rpm", "phase_current_arms", "idc_a", "rod_gap_mm")
+# The same signals by rod travel rather than by time: means over 10 mm bins of the
+# position, each trajectory binned on its own position. A stroke whose duration the model
+# misses by seconds (a bus-saturated retraction near stall, where +-3 % of a parameter
+# the workflow does not fit moves it by 20 %) compares, by time, a moving record with a
+# model that has stopped; by travel it compares the current and speed each needs at the
+# same place of the stroke. 10 mm: the extension's Grounded/CDM pulsing, whose phase the
+# replay loses, has a period of 40 ms median (80 ms p90) at Nz 2 and 14 V, 1.4 mm of
+# travel (2.4 mm p90): a bin holds ~7 of them (a 50 ms block of time holds one; measured
+# on a separating run of six-case friction seed 2). At 32.2 V it pulses for 2 % of the
+# move. The end bins (the first and last TRAVEL_EDGE_MM of travel) are left out: they
+# hold the standstill before and after the move, whose length is the duration again.
+# Position itself has no travel form (it is the axis).
+TRAVEL_SIGNALS = ("speed_rpm", "phase_current_arms", "idc_a")
+TRAVEL_BIN_MM = 10.0
+TRAVEL_EDGE_MM = 1.0
+TRAVEL_MIN_TICKS = 5  # a bin a trajectory crosses in fewer ticks has no mean
 
 
 def block_means(x: np.ndarray, n: int = BLOCK_TICKS) -> np.ndarray:
@@ -52,6 +68,28 @@ def block_means(x: np.ndarray, n: int = BLOCK_TICKS) -> np.ndarray:
     block is dropped)."""
     k = x.size // n
     return x[: k * n].reshape(k, n).mean(axis=1) if k else np.zeros(0)
+
+
+def travel_means(position_mm: np.ndarray, x: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Means of ``x`` over the bins ``edges`` [mm] of ``position_mm`` (NaN where a bin
+    holds fewer than TRAVEL_MIN_TICKS samples)."""
+    nb = edges.size - 1
+    idx = np.searchsorted(edges, position_mm, side="right") - 1
+    ok = (idx >= 0) & (idx < nb) & np.isfinite(x)
+    n = np.bincount(idx[ok], minlength=nb)
+    total = np.bincount(idx[ok], weights=x[ok], minlength=nb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n >= TRAVEL_MIN_TICKS, total / np.maximum(n, 1), np.nan)
+
+
+def travel_edges(s: RecordedStroke) -> np.ndarray:
+    """The bins of TRAVEL_BIN_MM over the recorded stroke's travel, its end bins left out
+    [mm]."""
+    x = s.rec["position_mm"]
+    lo, hi = float(np.nanmin(x)) + TRAVEL_EDGE_MM, float(np.nanmax(x)) - TRAVEL_EDGE_MM
+    if hi - lo < TRAVEL_BIN_MM:
+        return np.zeros(0)
+    return np.linspace(lo, hi, int((hi - lo) // TRAVEL_BIN_MM) + 1)
 
 
 def supply_prediction(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm: float
@@ -68,14 +106,17 @@ def supply_prediction(s: RecordedStroke, model: dict[str, np.ndarray], r_source_
 
 
 def unit_of(key: str) -> str:
-    """The unit of a compared signal, windowed (``"signal, window"``) or not."""
+    """The unit of a compared signal, windowed (``"signal, window"``, ``"signal, by
+    travel"``) or not."""
     return SIGNALS[key.split(",")[0]]
 
 
 def stroke_errors(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm: float
                   ) -> dict[str, np.ndarray]:
-    """Per signal, the model-minus-record errors the RMSE is taken over; and per signal
-    and window of :data:`WINDOWS` the stroke has, those of the window's blocks."""
+    """Per signal, the model-minus-record errors the RMSE is taken over; per signal and
+    window of :data:`WINDOWS` the stroke has, those of the window's blocks; and per
+    signal of :data:`TRAVEL_SIGNALS`, those of its bins of travel (``", by
+    travel"``; a bin only one trajectory reaches is not compared)."""
     out = {}
     for name in ("position_mm", "speed_rpm", "phase_current_arms"):
         out[name] = block_means(model[name]) - block_means(s.rec[name])
@@ -91,6 +132,14 @@ def stroke_errors(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm:
         else np.zeros(0)
     ok = np.isfinite(gap_err)
     out["rod_gap_mm"] = gap_err - np.median(gap_err[ok]) if ok.any() else gap_err
+    edges = travel_edges(s)
+    if edges.size:
+        idc_model = held(model["idc_a"], frames)
+        for name in TRAVEL_SIGNALS:
+            m = idc_model if name == "idc_a" else model[name]
+            out[f"{name}, by travel"] = (travel_means(model["position_mm"], m, edges)
+                                        - travel_means(s.rec["position_mm"], s.rec[name],
+                                                       edges))
     t = block_means(s.t) - s.t_cmd  # block centres, from the move command [s]
     for window, (direction, t_end) in WINDOWS.items():
         if s.direction == direction:

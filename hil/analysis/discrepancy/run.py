@@ -20,28 +20,43 @@ from hil.analysis.discrepancy.workflow import DiscrepancyError, Identification, 
 from hil.analysis.records import RecordedStroke, recorded_strokes
 
 # The signal each effect moves most (docs/effects.md), where it moves it: the one its gap
-# shrink is judged on (a window of gap.WINDOWS after the comma).
+# shrink is judged on (a window of gap.WINDOWS, or "by travel", after the comma).
+#
+# Currents and speeds are judged by travel (gap.TRAVEL_SIGNALS: at the same place of the
+# stroke), for every effect alike. By time, a bus-saturated retraction near stall compares
+# a model that has stopped with a record still moving, because +-3 % of a parameter the
+# workflow does not fit moves that stroke's duration by seconds (the magnets' seed 4: the
+# `limit` retraction 22.66 s recorded, 18.33 s nominal, 22.33 s with the truth's magnets
+# and its own +3 % phase resistance). Both forms are in every gap table, and the recovery
+# table shows the by-time figure beside the judged one (docs/discrepancy.md).
+#
+# Which signal follows from where the effect acts. One in the torque (the magnets' ke and
+# kt, a shaft torque, a commutation angle) takes more current at the same place: the rms
+# phase current, or for a shaft torque the DC current (the power it costs; the phase
+# current carries the extension's pulsing too: measured on friction's separating runs,
+# seeds 0-3, before it was judged by travel). One in the voltage loop (a hotter winding,
+# an inverter's drop) takes the same current for the same torque and lowers the speed
+# the bus allows (docs/effects.md's signature table: V_dem, the stroke time and the
+# creep's speed): the speed. Measured on six-case seeds 2-3 of the winding and 3 of the
+# inverter drop: by travel their DC current's RMSE is 1.1-1.3 A before and 0.7-0.8 A
+# after, the noise of the extension's pulsing, while the speed's is 325-366 rpm before
+# and 69-73 rpm after.
 EFFECT_SIGNAL = {
     "lock": "phase_current_arms, retraction start",
-    "winding_temperature": "idc_a",
-    "magnet_temperature": "phase_current_arms",
-    # A torque at the shaft, as an iron loss is (one form, one signal): the DC current,
-    # the power it costs. The rms phase current carries the extension's pulsing too,
-    # which the replay loses: on the separating runs of six-case seeds 0-3 (friction
-    # named each time, -5 .. +4 %) it shrank 39-43 %, the DC current 46-67 %; I chose
-    # after measuring both, and say so here and in docs/discrepancy.md.
-    "friction": "idc_a",
+    "winding_temperature": "speed_rpm, by travel",
+    "magnet_temperature": "phase_current_arms, by travel",
+    "friction": "idc_a, by travel",
     # The extension's position: the pulsing's braking sets its speed, and the paper's gap
     # for this effect is when the drive turns continuous (docs/discrepancy.md). Its
     # braking current (the signature table's signal) is the pulsing's, whose phase the
     # replay loses: at the true ratio (six-case seed 2) its held-out rmse shrinks 52 %,
     # at 0.05 either side of it 36-38 %; the position 69-84 % over 0.75-0.9.
     "backdrive_efficiency": "position_mm, extension",
-    "iron_loss": "idc_a",
-    "inverter_drop": "idc_a",
+    "iron_loss": "idc_a, by travel",
+    "inverter_drop": "speed_rpm, by travel",
     "source_resistance": "supply_v",
     "backlash": "rod_gap_mm",
-    "hall_offset": "phase_current_arms",
+    "hall_offset": "phase_current_arms, by travel",
 }
 
 

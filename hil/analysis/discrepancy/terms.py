@@ -25,7 +25,7 @@ it):
     has no wiring between them.
 ``rod``
     The LVDT minus the ACU's position = ``F / k_lc`` (the load cell's compliance) plus a
-    calibration offset.
+    calibration offset, where the load cell feels a force (:data:`FORCE_OPEN_N`).
 
 A *term* is a column: the change of one balance per unit of one parameter. Nuisance
 terms re-calibrate the nominal parameters within their tolerance (a real actuator
@@ -322,11 +322,23 @@ def supply_rows(m: Model, blocks: list[StrokeBlocks]) -> Rows:
                  "source_resistance:r_source_ohm": np.concatenate(cols)})
 
 
+# Blocks whose load-cell force is within this of zero are not in the rod balance [N]:
+# there the gap of a backlash may be open (the servo cannot push through its dead zone,
+# the cell reads its own bias, ~0.5 N), and where in the play the rod sits is not a
+# function of the force. Measured on six-case data with a 0.15 mm backlash hidden (seed
+# 0): the crossing at a retraction's start takes 6-7 blocks at 0.05-0.75 N while the
+# LVDT over the ACU's position sweeps the play; sign(F) put them all on its far side, a
+# region 0.019 mm off at z = -41 that kept the backlash from its name. 10 N is 5 times
+# the synthetic load cell's bias spread (2 N) and 30 times its noise over a block.
+FORCE_OPEN_N = 10.0
+
+
 def rod_rows(m0: Model, blocks: list[StrokeBlocks]) -> Rows:
     out = []
     for k, b in enumerate(blocks):
         m = m0.at(b.ambient_c)
-        sel = np.isfinite(b.rod_minus_acu) & (b.phase != "end")
+        sel = (np.isfinite(b.rod_minus_acu) & (b.phase != "end")
+               & (np.abs(b.force) >= FORCE_OPEN_N))
         f = b.force[sel]
         model = f / m.k_lc
         cols = {"nuisance:offset": np.ones(int(sel.sum())),

@@ -41,6 +41,7 @@ explains; 15 % keeps a factor of 15 over the nibbling of clean data.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -138,14 +139,22 @@ def close_rivals(best: Fit, fits: dict[str, Fit]) -> list[Fit]:
                   key=lambda f: f.score)
 
 
-def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=()
-          ) -> Verdict:
+def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=(), *,
+          one_ambient: bool = True) -> Verdict:
     """``fits``: candidate -> its fit (held-out score); ``remaining``: candidate -> the
     regions that still stand out after it; ``findings``: the signal-level findings
     (findings.py). One that holds at :data:`Z_STRUCTURE` rules out ``none``: the lock's
     extra current at a retraction's start (0.9 A rms, z = 26 over six strokes) is a few
     watts of the power balance over a few blocks, under its floor, and plain in the
-    current."""
+    current.
+
+    ``one_ambient``: every stroke of the record was run at one ambient temperature. Then
+    a :data:`LOOK_ALIKE` pair is the same form in every balance, and whichever of the two
+    scores better does so on what its extra shape fits of the noise: the pair is
+    ambiguous at any lead (measured: a hidden friction, six-case seed 3, scored as an
+    iron loss by 8.6 % of the gain, and by 11.6 % once the rod balance lost a few blocks
+    that neither effect touches). Across ambients the score decides, within
+    :data:`RIVAL_SHARE`."""
     ranked = sorted(fits.values(), key=lambda f: f.score)
     none = fits["none"]
     effects = [f for f in ranked if f.candidate != "none"]
@@ -188,8 +197,9 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=()
     margin = max(AMBIGUOUS_MARGIN, AMBIGUOUS_SHARE * gain)
 
     def band(f: Fit) -> float:
-        return (max(margin, RIVAL_SHARE * gain) if look_alike([f.candidate, best.candidate])
-                else margin)
+        if not look_alike([f.candidate, best.candidate]):
+            return margin
+        return math.inf if one_ambient else max(margin, RIVAL_SHARE * gain)
 
     rivals = [f.candidate for f in effects
               if f.score - best.score < band(f) and (f is best or not nested(f, best))
@@ -199,7 +209,9 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=()
                  "temperature separates them, docs/effects.md)" if look_alike(rivals) else "")
         return Verdict("ambiguous", None, ranked, rivals=rivals,
                        reason=f"{' and '.join(rivals)} explain the record equally well "
-                              f"(within {max(band(fits[r]) for r in rivals):.0f} of score)"
+                              + (f"(within {max(band(fits[r]) for r in rivals):.0f} of score)"
+                                 if not (alike and one_ambient) else
+                                 "(one ambient temperature in the record)")
                               + alike)
     return Verdict("effect", best.candidate, ranked,
                    reason=f"{best.candidate} gains {gain:.0f} of score over the nominal "

@@ -304,7 +304,8 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
         remaining[n] = standing_out(regs, linear, tolerance_of)
     t_floor = time.perf_counter()
     found = findings(strokes, replays)
-    verdict = judge(fits, remaining, found)
+    one_ambient = len({s.ambient_c for s in strokes}) == 1
+    verdict = judge(fits, remaining, found, one_ambient=one_ambient)
     if verdict.verdict == "unexplained":
         # The leading candidates by score, judged on their own models (on_own_model):
         # their first-order terms did not account for the record; their models may.
@@ -312,7 +313,7 @@ def identify(strokes: list[RecordedStroke], prm, *, tolerance: float = 0.03,
                   and fits["none"].score - f.score >= EFFECT_MARGIN][:OWN_MODEL_MAX]:
             remaining[f.candidate] = on_own_model(f, fits["none"], strokes, blocks, prm, m,
                                                   fidelity, fitter, labels)
-        verdict = judge(fits, remaining, found)
+        verdict = judge(fits, remaining, found, one_ambient=one_ambient)
     win = fits.get(verdict.effect) if verdict.verdict == "effect" else None
     if win is not None and steppable(CANDIDATES[win.candidate]):
         # Named: its magnitude refined on its own model (a hidden backdrive ratio of 0.8
