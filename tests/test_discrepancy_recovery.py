@@ -7,10 +7,10 @@ Held, and tested here on seed 0 (one full six-case synthesis each, ~2 min of CPU
 
 * nothing hidden: the verdict is ``none`` (no phantom effect named);
 * a 90 C winding: ``effect winding_temperature``, the rise within 25 % of the truth, the
-  held-out DC-current RMSE at least halved;
+  held-out speed's RMSE by travel at least halved (the speed the bus allows);
 * a 30-degree Hall offset: ``effect hall_offset``, the offset within 25 % (the grid has
-  it: 30), the held-out rms-current RMSE at least halved (its terms are the model's own
-  replay with the offset, there is no closed form);
+  it: 30), the held-out rms current's RMSE by travel at least halved (its terms are the
+  model's own replay with the offset, there is no closed form);
 * the control: a friction band on the rod that the library has no term for
   (``effects.OUTSIDE``): ``unexplained``, localised in the band's 40 mm of rod travel;
   (slow) the lock hidden and a library without it: ``unexplained``, localised at the
