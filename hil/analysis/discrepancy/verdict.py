@@ -64,7 +64,8 @@ RIVAL_SHARE = 0.10
 # both ``c sat(w) + b w`` at the shaft, told apart only by an ambient temperature). Their
 # scores differ by what each one's extra shape fits of the noise: on six-case logs with
 # either hidden (seeds 0-2), 1-7 % of the gain, and either way round (a hidden friction
-# was named iron_loss at 5.3 %). Within RIVAL_SHARE of each other they are ambiguous.
+# was named iron_loss at 5.3 %). On a record at one ambient they are ambiguous at any
+# lead; across ambients, within RIVAL_SHARE of each other (judge's ``one_ambient``).
 LOOK_ALIKE = (frozenset({"friction", "iron_loss"}),)
 def look_alike(rivals: list[str]) -> bool:
     """The two leading rivals are a :data:`LOOK_ALIKE` pair: only a run at another ambient
