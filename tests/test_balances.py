@@ -125,3 +125,22 @@ def test_the_rod_balance_leaves_out_blocks_where_the_load_cell_feels_nothing(
         kept = np.isfinite(b.rod_minus_acu) & (b.phase != "end")
         assert rows.n == int((kept & (np.abs(b.force) >= FORCE_OPEN_N)).sum())
         assert rows.n >= int(kept.sum()) - 7 - 5  # the seven, and the few the force crosses 0
+
+
+def test_a_model_that_stops_short_is_compared_where_it_stalls_not_left_out(
+        nominal_log, prm):
+    """gap.reached_or_stalled: the bins of travel a model never reaches take its value
+    where it stopped (speed ~0), so a stalled model is not judged only where it moved."""
+    from hil.analysis.discrepancy.gap import stroke_errors, travel_edges
+    from hil.analysis.replay import replay_stroke
+
+    for s in recorded_strokes(nominal_log)[0]:
+        model = replay_stroke(prm, "averaged", s)
+        x = model["position_mm"]
+        half = int(np.argmax(np.abs(x - x[0]) > 0.5 * np.ptp(x)))  # halfway through
+        stuck = {**model, "position_mm": np.where(np.arange(x.size) < half, x, x[half]),
+                 "speed_rpm": np.where(np.arange(x.size) < half, model["speed_rpm"], 0.0)}
+        err = stroke_errors(s, stuck, 0.0)["speed_rpm, by travel"]
+        assert err.size == travel_edges(s).size - 1  # every bin of the record compared
+        far = err[np.abs(err) > 1000.0]  # [rpm]: the bins past the stall
+        assert 0.3 * err.size < far.size < 0.7 * err.size

@@ -60,7 +60,7 @@ def test_a_hidden_effect_is_recovered(out, effect):
 
 # One seed of every other effect of the library, each one the sweep recovers (the table of
 # docs/discrepancy.md; the sweep itself holds the counts): CI runs them after the default
-# suite (.ci/run: ``-m ci_recovery``, 5-6.5 min on 2 cores), so that CI runs one seed per
+# suite (.ci/run: ``-m ci_recovery``, 5-7 min on 2 cores), so that CI runs one seed per
 # effect. Friction and the iron loss go through their separating (soaked) plan.
 # Where a seed failed before a change of stop 24 and is recovered since, that seed: the
 # backlash's 0 (the rod balance's open-gap blocks), the magnets' 4 (the gap by travel),

@@ -180,7 +180,8 @@ def test_a_look_alike_pair_is_ambiguous_within_the_rival_share():
     # ...on a record at two ambients; at one, the pair is one form at any lead
     v = judge(fits, clean, one_ambient=True)
     assert v.verdict == "ambiguous" and set(v.rivals) == {"friction", "iron_loss"}, v.reason
-    assert "one ambient temperature in the record" in v.reason
+    assert "one form at one ambient temperature, at any lead" in v.reason
+    assert "inf" not in v.reason
     fits = {"none": _fit("none", 0.0), "iron_loss": _fit("iron_loss", -2043.0),
             "winding_temperature": _fit("winding_temperature", -1935.0)}
     assert judge(fits, clean, one_ambient=True).effect == "iron_loss"
@@ -241,3 +242,20 @@ def test_a_grid_value_no_step_can_move_is_judged_with_its_neighbours():
     lowest = min(hall.grid["offset_deg"])
     assert neighbours(hall, {"offset_deg": lowest}) == [
         {"offset_deg": sorted(hall.grid["offset_deg"])[1]}]
+
+
+def test_a_look_alike_at_one_ambient_must_gain_itself_and_the_reason_says_how_near():
+    """The look-alike rule at one ambient admits the partner at any lead, but only if it
+    passes the gain test itself; with a third rival of another form the reason gives the
+    score band for that one and says the pair is one form (no infinite band printed)."""
+    clean = {"none": LEFT, "friction": [], "iron_loss": [], "winding_temperature": []}
+    fits = {"none": _fit("none", 0.0), "iron_loss": _fit("iron_loss", -2043.0),
+            "friction": _fit("friction", -10.0)}  # gains 10: under EFFECT_MARGIN
+    assert judge(fits, clean, one_ambient=True).effect == "iron_loss"
+    fits = {"none": _fit("none", 0.0), "iron_loss": _fit("iron_loss", -2043.0),
+            "winding_temperature": _fit("winding_temperature", -2040.0),
+            "friction": _fit("friction", -1500.0)}
+    v = judge(fits, clean, one_ambient=True)
+    assert v.verdict == "ambiguous" and set(v.rivals) == {"iron_loss", "winding_temperature",
+                                                          "friction"}, v.reason
+    assert "within" in v.reason and "at any lead" in v.reason and "inf" not in v.reason

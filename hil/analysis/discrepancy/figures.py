@@ -10,8 +10,15 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from hil.analysis.discrepancy.gap import BLOCK_TICKS, SIGNALS, TRAVEL_BIN_MM, block_means, unit_of
-from hil.analysis.replay import held, power_frame_ticks
+from hil.analysis.discrepancy.gap import (
+    BLOCK_TICKS,
+    SIGNALS,
+    TRAVEL_BIN_MM,
+    block_means,
+    dc_current_as_recorded,
+    unit_of,
+)
+from hil.analysis.replay import power_frame_ticks
 
 PLOTTED = ("position_mm", "speed_rpm", "phase_current_arms", "idc_a")
 MAX_FIGURES = 6
@@ -31,7 +38,8 @@ def stroke_figure(res, k: int, path: Path) -> Path:
     fig = Figure(figsize=(9.0, 8.0), layout="constrained")
     axes = fig.subplots(len(PLOTTED), 1, sharex=True)
     for ax, name in zip(axes, PLOTTED, strict=True):
-        hold = (lambda x: held(x, frames)) if name == "idc_a" else (lambda x: x)
+        hold = (lambda x: dc_current_as_recorded(x, frames)) if name == "idc_a" \
+            else (lambda x: x)
         ax.plot(t, block_means(s.rec[name]), color="black", lw=1.2, label="record")
         ax.plot(t, block_means(hold(before[name])), color="tab:red", lw=1.0, ls="--",
                 label="nominal model")

@@ -24,7 +24,7 @@ import numpy as np
 
 from hil.analysis.discrepancy.blocks import START_S
 from hil.analysis.records import RecordedStroke
-from hil.analysis.replay import held, power_frame_ticks, replay_stroke
+from hil.analysis.replay import frame_mean, held, power_frame_ticks, replay_stroke
 
 BLOCK_TICKS = 50  # 50 ms at the 1 kHz record
 # A local effect is judged where it acts, not diluted over a 7 s stroke: window -> (the
@@ -83,13 +83,39 @@ def travel_means(position_mm: np.ndarray, x: np.ndarray, edges: np.ndarray) -> n
 
 
 def travel_edges(s: RecordedStroke) -> np.ndarray:
-    """The bins of TRAVEL_BIN_MM over the recorded stroke's travel, its end bins left out
-    [mm]."""
+    """The bins of (at least) TRAVEL_BIN_MM over the recorded stroke's travel, its end
+    bins left out [mm]; none for a stroke that moved less than a bin."""
     x = s.rec["position_mm"]
-    lo, hi = float(np.nanmin(x)) + TRAVEL_EDGE_MM, float(np.nanmax(x)) - TRAVEL_EDGE_MM
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return np.zeros(0)
+    lo, hi = float(x.min()) + TRAVEL_EDGE_MM, float(x.max()) - TRAVEL_EDGE_MM
     if hi - lo < TRAVEL_BIN_MM:
         return np.zeros(0)
     return np.linspace(lo, hi, int((hi - lo) // TRAVEL_BIN_MM) + 1)
+
+
+def reached_or_stalled(means: np.ndarray, extend: bool) -> np.ndarray:
+    """A model's bin means with the bins it never reached (it stopped short) given the
+    value of the last bin it did, in the direction of travel: where it stalls, with its
+    stall's speed and current, not left out (a model that stops short must not be
+    compared only where it moved)."""
+    out = means.copy()
+    order = np.arange(out.size) if extend else np.arange(out.size)[::-1]
+    last = np.nan
+    for i in order:
+        if np.isfinite(out[i]):
+            last = out[i]
+        else:
+            out[i] = last
+    return out
+
+
+def dc_current_as_recorded(model_idc_a: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """The model's DC current as the record has it: the mean over each 10 ms ACU_POWER
+    frame, held until the next (as :func:`hil.analysis.replay.compare` does), not a 1 ms
+    value sampled at the frame."""
+    return held(frame_mean(model_idc_a, frames), frames)
 
 
 def supply_prediction(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm: float
@@ -101,7 +127,7 @@ def supply_prediction(s: RecordedStroke, model: dict[str, np.ndarray], r_source_
     if not ok.any():
         return np.zeros(0), np.zeros(0)
     i = np.clip(np.searchsorted(s.t, t[ok]), 0, s.t.size - 1)
-    idc = held(model["idc_a"], power_frame_ticks(s))
+    idc = dc_current_as_recorded(model["idc_a"], power_frame_ticks(s))
     return rec[ok], s.rec["vdc_v"][i] + r_source_ohm * idc[i]
 
 
@@ -120,8 +146,8 @@ def stroke_errors(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm:
     out = {}
     for name in ("position_mm", "speed_rpm", "phase_current_arms"):
         out[name] = block_means(model[name]) - block_means(s.rec[name])
-    frames = power_frame_ticks(s)
-    out["idc_a"] = block_means(held(model["idc_a"], frames)) - block_means(s.rec["idc_a"])
+    idc_model = dc_current_as_recorded(model["idc_a"], power_frame_ticks(s))
+    out["idc_a"] = block_means(idc_model) - block_means(s.rec["idc_a"])
     rec, pred = supply_prediction(s, model, r_source_ohm)
     out["supply_v"] = pred - rec
     lvdt = s.rec.get("rod_position_mm")
@@ -134,12 +160,12 @@ def stroke_errors(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm:
     out["rod_gap_mm"] = gap_err - np.median(gap_err[ok]) if ok.any() else gap_err
     edges = travel_edges(s)
     if edges.size:
-        idc_model = held(model["idc_a"], frames)
         for name in TRAVEL_SIGNALS:
             m = idc_model if name == "idc_a" else model[name]
-            out[f"{name}, by travel"] = (travel_means(model["position_mm"], m, edges)
-                                        - travel_means(s.rec["position_mm"], s.rec[name],
-                                                       edges))
+            mod = reached_or_stalled(travel_means(model["position_mm"], m, edges),
+                                     s.direction == "extend")
+            out[f"{name}, by travel"] = mod - travel_means(s.rec["position_mm"],
+                                                           s.rec[name], edges)
     t = block_means(s.t) - s.t_cmd  # block centres, from the move command [s]
     for window, (direction, t_end) in WINDOWS.items():
         if s.direction == direction:

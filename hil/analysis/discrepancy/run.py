@@ -37,10 +37,11 @@ from hil.analysis.records import RecordedStroke, recorded_strokes
 # seeds 0-3, before it was judged by travel). One in the voltage loop (a hotter winding,
 # an inverter's drop) takes the same current for the same torque and lowers the speed
 # the bus allows (docs/effects.md's signature table: V_dem, the stroke time and the
-# creep's speed): the speed. Measured on six-case seeds 2-3 of the winding and 3 of the
-# inverter drop: by travel their DC current's RMSE is 1.1-1.3 A before and 0.7-0.8 A
-# after, the noise of the extension's pulsing, while the speed's is 325-366 rpm before
-# and 69-73 rpm after.
+# creep's speed): the speed. Measured (the DC current compared as the record has it,
+# 10 ms frame means): by travel the winding's DC current shrinks 53-92 % (six-case seeds
+# 0-4) and the inverter drop's 2-90 % (its three named seeds: the extension's pulsing in
+# it), their speed 87-96 % and 75-93 %; by time their DC current shrinks 84-93 % and
+# 86-91 %, so neither's recovery rests on this choice.
 EFFECT_SIGNAL = {
     "lock": "phase_current_arms, retraction start",
     "winding_temperature": "speed_rpm, by travel",

@@ -128,15 +128,20 @@ def nested(rival: Fit, best: Fit) -> bool:
         for t, lo in zip(cand.terms, cand.lower, strict=True))
 
 
-def close_rivals(best: Fit, fits: dict[str, Fit]) -> list[Fit]:
+def close_rivals(best: Fit, fits: dict[str, Fit], one_ambient: bool = True) -> list[Fit]:
     """The other effects that pass the gain test and score within :data:`RIVAL_SHARE` of
-    ``best``'s gain (or :data:`AMBIGUOUS_MARGIN`) of it, best first."""
+    ``best``'s gain (or :data:`AMBIGUOUS_MARGIN`) of it, best first; ``best``'s
+    :data:`LOOK_ALIKE` partner at any lead on a record at one ambient."""
     none = fits["none"]
     band = max(AMBIGUOUS_MARGIN, RIVAL_SHARE * (none.score - best.score))
+
+    def near(f: Fit) -> bool:
+        return f.score - best.score < band or (
+            one_ambient and look_alike([f.candidate, best.candidate]))
+
     return sorted((f for f in fits.values()
                    if f.candidate not in ("none", best.candidate)
-                   and f.score - best.score < band and passes_gain(f, none)
-                   and not nested(f, best)),
+                   and near(f) and passes_gain(f, none) and not nested(f, best)),
                   key=lambda f: f.score)
 
 
@@ -181,7 +186,7 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=(),
                        reason=f"no effect explains enough of the held-out balances ({why})")
     left = remaining.get(best.candidate, [])
     if left:
-        clean = [f.candidate for f in close_rivals(best, fits)
+        clean = [f.candidate for f in close_rivals(best, fits, one_ambient)
                  if f.candidate in remaining and not remaining[f.candidate]]
         if clean:
             return Verdict("ambiguous", None, ranked, rivals=[best.candidate, *clean],
@@ -202,18 +207,25 @@ def judge(fits: dict[str, Fit], remaining: dict[str, list[Region]], findings=(),
             return margin
         return math.inf if one_ambient else max(margin, RIVAL_SHARE * gain)
 
+    # A rival scores within its band of the best, is not the best under another name,
+    # explains its share and leaves nothing standing out; one admitted by the look-alike
+    # rule at any lead must also pass the gain test itself.
     rivals = [f.candidate for f in effects
               if f.score - best.score < band(f) and (f is best or not nested(f, best))
-              and explained(f, none) >= EXPLAINED_MIN and not remaining.get(f.candidate)]
+              and explained(f, none) >= EXPLAINED_MIN and not remaining.get(f.candidate)
+              and (f is best or math.isfinite(band(f)) or passes_gain(f, none))]
     if len(rivals) > 1:
         alike = (" (one torque form at the shaft: only a run at another ambient "
                  "temperature separates them, docs/effects.md)" if look_alike(rivals) else "")
+        bands = [band(fits[r]) for r in rivals[1:]]
+        near = [b for b in bands if math.isfinite(b)]
+        how = ([f"within {max(near):.0f} of score"] if near else []) + (
+            ["one form at one ambient temperature, at any lead"] if len(near) < len(bands)
+            else [])
         return Verdict("ambiguous", None, ranked, rivals=rivals,
-                       reason=f"{' and '.join(rivals)} explain the record equally well "
-                              + (f"(within {max(band(fits[r]) for r in rivals):.0f} of score)"
-                                 if not (alike and one_ambient) else
-                                 "(one ambient temperature in the record)")
-                              + alike)
+                       reason=f"{' and '.join(rivals)} explain the record "
+                              f"{'equally ' if not len(near) < len(bands) else ''}well "
+                              f"({'; '.join(how)})" + alike)
     return Verdict("effect", best.candidate, ranked,
                    reason=f"{best.candidate} gains {gain:.0f} of score over the nominal "
                           f"model on held-out strokes, explains {100 * share:.0f} % of the "
