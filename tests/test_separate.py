@@ -205,9 +205,9 @@ def test_an_effect_is_named_on_a_fifth_of_the_disagreement_not_on_a_nibble():
 
 
 def test_a_look_alike_pair_is_ambiguous_and_says_what_separates_it():
-    """verdict.LOOK_ALIKE: friction and an iron loss within RIVAL_SHARE are ambiguous, and
-    the reason says that a run at another ambient is what tells them apart (the plan,
-    above)."""
+    """verdict.LOOK_ALIKE: friction and an iron loss close in score are ambiguous (here on
+    a record at one ambient, judge's default), and the reason says that a run at another
+    ambient is what tells them apart (the plan, above)."""
     from hil.analysis.discrepancy.verdict import look_alike
 
     fits = {"none": _fit("none", 0.0), "friction": _fit("friction", -2086.0),
