@@ -142,7 +142,8 @@ def stroke_errors(s: RecordedStroke, model: dict[str, np.ndarray], r_source_ohm:
     """Per signal, the model-minus-record errors the RMSE is taken over; per signal and
     window of :data:`WINDOWS` the stroke has, those of the window's blocks; and per
     signal of :data:`TRAVEL_SIGNALS`, those of its bins of travel (``", by
-    travel"``; a bin only one trajectory reaches is not compared)."""
+    travel"``; a bin the model never reaches takes its value where it stalled,
+    :func:`reached_or_stalled`)."""
     out = {}
     for name in ("position_mm", "speed_rpm", "phase_current_arms"):
         out[name] = block_means(model[name]) - block_means(s.rec[name])
